@@ -1,0 +1,507 @@
+"""Experiment configuration: frozen dataclasses, YAML loading, overrides, validation.
+
+A run is described by one :class:`Config`, built in three layers:
+
+1. the dataclass defaults below, which are the paper's hyperparameters
+   (Pan et al. 2019, Sec. V-B);
+2. ``configs/NAME.yaml``: one of the six algorithm configurations
+   (``dqn`` ... ``bsdqnadvriskaverse``), which set algorithm fields only;
+3. ``configs/scales/SCALE.yaml``: a scale preset (``paper``, ``cpu``,
+   ``smoke``) that changes sizes only (step counts, number of envs, replay
+   size, observation type, network width), never the algorithm;
+
+and finally ``--set section.key=value`` overrides. Every layer is validated
+the same way: unknown sections or keys and wrong types raise
+:class:`ConfigError` with one line naming the key and what is allowed.
+
+All step counts count environment steps summed over the parallel envs, as the
+paper's single env counted them (DESIGN.md Sec. 5).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+CONFIG_NAMES = (
+    "dqn",
+    "bsdqn",
+    "bsdqnrand",
+    "bsdqnrandriskaverse",
+    "bsdqnadv",
+    "bsdqnadvriskaverse",
+)
+SCALE_NAMES = ("paper", "cpu", "smoke")
+
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, described in one line."""
+
+
+# Allowed values of the string fields, checked on every load.
+_CHOICES = {
+    "env.obs_type": ("pixels", "state"),
+    "env.view": ("first_person", "top_down"),
+    "schedule.perturbation": ("none", "random", "adversary"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Simulator settings (see rararl_jax.env and docs/env.md)."""
+
+    track: str = "michigan"
+    """Track name (``rararl_jax.env.TRACK_NAMES``)."""
+    obs_type: str = "pixels"
+    """``pixels`` (uint8 [84, 84, 12], 4 stacked RGB frames) or ``state`` (float vector)."""
+    view: str = "first_person"
+    """Camera of the pixel observation: ``first_person`` or ``top_down``."""
+    max_steps: int = 1000
+    """Episode length limit (truncation)."""
+    num_envs: int = 16
+    """Parallel environments stepped in lockstep (vmapped)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """One ensemble-DQN learner (protagonist or adversary), paper Sec. IV."""
+
+    num_heads: int = 10
+    """k, the number of Q heads (``dqn`` uses 1)."""
+    risk_lambda: float = 0.0
+    """lambda in eqs. (1)/(2): protagonist Q - lambda Var, adversary Q + lambda Var."""
+    learning_rate: float = 1e-4
+    """Adam learning rate."""
+    mask_rate: float = 1.0
+    """Poisson rate of the bootstrap mask (1.0 = true bootstrap; the paper's literal q is 0.03)."""
+    heads_per_update: int = 5
+    """How many of the k heads one update trains (a random subset per update)."""
+    mlp_features: tuple[int, ...] = (256, 256)
+    """Hidden sizes of the MLP torso used for ``state`` observations."""
+    hidden: int = 512
+    """Width of the dense layer after the torso."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ScheduleConfig:
+    """The turn schedule Xi (xi, m, n), paper Sec. IV-C."""
+
+    perturbation: str = "none"
+    """Who takes the perturbation turns: ``none``, ``random`` or ``adversary`` (learned)."""
+    xi: int = 550_000
+    """Env steps during which only the protagonist acts."""
+    m: int = 10
+    """Protagonist steps per cycle after xi."""
+    n: int = 1
+    """Perturbation steps per cycle after xi."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Training loop sizes and DQN hyperparameters (paper Sec. V-B)."""
+
+    total_steps: int = 1_500_000
+    """Env steps (summed over envs) to train for."""
+    batch_size: int = 32
+    gamma: float = 0.99
+    replay_capacity: int = 100_000
+    """Replay size in env steps (shared frame ring; each agent samples its own steps)."""
+    learning_starts: int = 10_000
+    """Env steps before the first update."""
+    train_every: int = 4
+    """One batch update per learning agent per this many env steps."""
+    target_period: int = 1000
+    """Env steps between target-network syncs."""
+    eps_start: float = 1.0
+    eps_end: float = 0.02
+    eps_begin: int = 10_000
+    """Env step at which epsilon starts to decay (the adversary's schedule starts at xi)."""
+    eps_finish: int = 500_000
+    """Env step at which epsilon reaches eps_end (shifted by xi for the adversary)."""
+    chunk_steps: int = 20_000
+    """Env steps per jitted ``train_chunk`` call (one progress line and checkpoint per chunk)."""
+    snapshot_every: int = 50_000
+    """Env steps between policy-only snapshots (for evaluation curves)."""
+    keep_checkpoints: int = 2
+    """How many full resumable checkpoints to keep."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation under the three test conditions (paper Sec. V-C)."""
+
+    episodes: int = 10
+    """Episodes per condition and seed (vmapped)."""
+    max_steps: int = 1000
+    """Episode length at test time."""
+    perturb_every: int = 10
+    """One perturbation action after every this many protagonist actions."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """A whole experiment."""
+
+    name: str = "bsdqnadvriskaverse"
+    scale: str = "paper"
+    seed: int = 0
+    env: EnvConfig = EnvConfig()
+    protagonist: AgentConfig = AgentConfig()
+    adversary: AgentConfig = AgentConfig()
+    schedule: ScheduleConfig = ScheduleConfig()
+    train: TrainConfig = TrainConfig()
+    eval: EvalConfig = EvalConfig()
+
+    @property
+    def learns_adversary(self) -> bool:
+        """True when a learned adversary takes the perturbation turns."""
+        return self.schedule.perturbation == "adversary"
+
+    @property
+    def perturbs(self) -> bool:
+        """True when the turn schedule hands out perturbation turns at all."""
+        return self.schedule.perturbation != "none"
+
+    @property
+    def horizon(self) -> int:
+        """Longest gap between two own actions of one agent, plus one (replay look-ahead)."""
+        return self.schedule.m + self.schedule.n + 1
+
+    @property
+    def steps_per_iter(self) -> int:
+        """Env steps one scan iteration takes (all envs step once)."""
+        return self.env.num_envs
+
+    @property
+    def chunk_iters(self) -> int:
+        """Scan iterations per ``train_chunk`` call."""
+        return max(1, self.train.chunk_steps // self.env.num_envs)
+
+    @property
+    def num_chunks(self) -> int:
+        """Chunks needed to reach ``train.total_steps``."""
+        per_chunk = self.chunk_iters * self.env.num_envs
+        return max(1, math.ceil(self.train.total_steps / per_chunk))
+
+
+_SECTIONS = {
+    "env": EnvConfig,
+    "protagonist": AgentConfig,
+    "adversary": AgentConfig,
+    "schedule": ScheduleConfig,
+    "train": TrainConfig,
+    "eval": EvalConfig,
+}
+_TOP_KEYS = ("name", "scale", "seed")
+
+# Fields a scale preset may set: sizes only, never the algorithm.
+SCALE_KEYS = frozenset(
+    {
+        "env.obs_type",
+        "env.view",
+        "env.max_steps",
+        "env.num_envs",
+        "protagonist.mlp_features",
+        "protagonist.hidden",
+        "adversary.mlp_features",
+        "adversary.hidden",
+        "schedule.xi",
+        "train.total_steps",
+        "train.replay_capacity",
+        "train.learning_starts",
+        "train.target_period",
+        "train.eps_begin",
+        "train.eps_finish",
+        "train.chunk_steps",
+        "train.snapshot_every",
+        "train.batch_size",
+        "eval.episodes",
+        "eval.max_steps",
+    }
+)
+
+
+def _type_name(tp: Any) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is str:
+        return "a string"
+    if tp is bool:
+        return "true/false"
+    return "a list of integers"
+
+
+def _coerce(key: str, tp: Any, value: Any) -> Any:
+    """Check ``value`` against the field type ``tp``; return it in canonical form."""
+    bad = ConfigError(f"config key '{key}' must be {_type_name(tp)}, got {value!r}")
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad
+        allowed = _CHOICES.get(key)
+        if allowed is not None and value not in allowed:
+            raise ConfigError(
+                f"config key '{key}' must be one of {', '.join(allowed)}; got {value!r}"
+            )
+        return value
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or not all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        ):
+            raise bad
+        return tuple(value)
+    raise TypeError(f"unsupported config field type {tp!r} for {key}")  # pragma: no cover
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _apply(config: Config, updates: Mapping[str, Any], *, source: str,
+           allowed: frozenset[str] | None = None) -> Config:
+    """Apply a nested mapping of updates to ``config``, validating every key."""
+    if not isinstance(updates, Mapping):
+        raise ConfigError(f"{source}: expected a mapping of sections, got {type(updates).__name__}")
+    top: dict[str, Any] = {}
+    for section, body in updates.items():
+        if section in _TOP_KEYS:
+            tp = _field_types(Config)[section]
+            if allowed is not None and section not in allowed:
+                raise ConfigError(f"{source}: key '{section}' may not be set here")
+            top[section] = _coerce(section, tp, body)
+            continue
+        if section not in _SECTIONS:
+            raise ConfigError(
+                f"{source}: unknown config section '{section}'; allowed: "
+                f"{', '.join(_TOP_KEYS + tuple(_SECTIONS))}"
+            )
+        if not isinstance(body, Mapping):
+            raise ConfigError(f"{source}: section '{section}' must be a mapping of keys")
+        cls = _SECTIONS[section]
+        types_ = _field_types(cls)
+        changes = {}
+        for key, value in body.items():
+            full = f"{section}.{key}"
+            if key not in types_:
+                raise ConfigError(
+                    f"{source}: unknown config key '{full}'; allowed in '{section}': "
+                    f"{', '.join(types_)}"
+                )
+            if allowed is not None and full not in allowed:
+                raise ConfigError(
+                    f"{source}: key '{full}' is not a size and may not be set by a scale preset"
+                )
+            changes[key] = _coerce(full, types_[key], value)
+        top[section] = dataclasses.replace(getattr(config, section), **changes)
+    return dataclasses.replace(config, **top)
+
+
+def validate(config: Config) -> Config:
+    """Check values that each field's type cannot express; return ``config``.
+
+    Raises:
+      ConfigError: naming the first offending key.
+    """
+    positive = {
+        "env.max_steps": config.env.max_steps,
+        "env.num_envs": config.env.num_envs,
+        "schedule.m": config.schedule.m,
+        "train.total_steps": config.train.total_steps,
+        "train.batch_size": config.train.batch_size,
+        "train.replay_capacity": config.train.replay_capacity,
+        "train.train_every": config.train.train_every,
+        "train.target_period": config.train.target_period,
+        "train.chunk_steps": config.train.chunk_steps,
+        "train.snapshot_every": config.train.snapshot_every,
+        "train.keep_checkpoints": config.train.keep_checkpoints,
+        "eval.episodes": config.eval.episodes,
+        "eval.max_steps": config.eval.max_steps,
+        "eval.perturb_every": config.eval.perturb_every,
+    }
+    for agent in ("protagonist", "adversary"):
+        a = getattr(config, agent)
+        positive[f"{agent}.num_heads"] = a.num_heads
+        positive[f"{agent}.heads_per_update"] = a.heads_per_update
+        positive[f"{agent}.hidden"] = a.hidden
+        for i, width in enumerate(a.mlp_features):
+            positive[f"{agent}.mlp_features[{i}]"] = width
+        if a.heads_per_update > a.num_heads:
+            raise ConfigError(
+                f"config key '{agent}.heads_per_update' must be <= {agent}.num_heads "
+                f"({a.num_heads}); got {a.heads_per_update}"
+            )
+        if a.learning_rate <= 0:
+            raise ConfigError(f"config key '{agent}.learning_rate' must be > 0; got {a.learning_rate}")
+        if a.mask_rate <= 0:
+            raise ConfigError(f"config key '{agent}.mask_rate' must be > 0; got {a.mask_rate}")
+        if a.risk_lambda < 0:
+            raise ConfigError(f"config key '{agent}.risk_lambda' must be >= 0; got {a.risk_lambda}")
+    for key, value in positive.items():
+        if value <= 0:
+            raise ConfigError(f"config key '{key}' must be > 0; got {value}")
+    nonneg = {
+        "seed": config.seed,
+        "schedule.xi": config.schedule.xi,
+        "schedule.n": config.schedule.n,
+        "train.learning_starts": config.train.learning_starts,
+        "train.eps_begin": config.train.eps_begin,
+    }
+    for key, value in nonneg.items():
+        if value < 0:
+            raise ConfigError(f"config key '{key}' must be >= 0; got {value}")
+    if config.perturbs and config.schedule.n == 0:
+        raise ConfigError("config key 'schedule.n' must be > 0 when schedule.perturbation is not none")
+    if not 0.0 < config.train.gamma <= 1.0:
+        raise ConfigError(f"config key 'train.gamma' must be in (0, 1]; got {config.train.gamma}")
+    for key in ("eps_start", "eps_end"):
+        value = getattr(config.train, key)
+        if not 0.0 <= value <= 1.0:
+            raise ConfigError(f"config key 'train.{key}' must be in [0, 1]; got {value}")
+    if config.train.eps_finish <= config.train.eps_begin:
+        raise ConfigError(
+            f"config key 'train.eps_finish' must be > train.eps_begin ({config.train.eps_begin}); "
+            f"got {config.train.eps_finish}"
+        )
+    n = config.env.num_envs
+    if n % config.train.train_every and config.train.train_every % n:
+        raise ConfigError(
+            f"config key 'env.num_envs' ({n}) must be a multiple or a divisor of "
+            f"train.train_every ({config.train.train_every})"
+        )
+    per_env = config.train.replay_capacity // n
+    if per_env < 4 * config.horizon + 8:
+        raise ConfigError(
+            f"config key 'train.replay_capacity' ({config.train.replay_capacity}) is too small "
+            f"for {n} envs: need at least {(4 * config.horizon + 8) * n}"
+        )
+    if config.train.batch_size > config.train.replay_capacity:
+        raise ConfigError("config key 'train.batch_size' must be <= train.replay_capacity")
+    return config
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+    return data or {}
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """Turn ``section.key=value`` into a nested update; the value is parsed as YAML.
+
+    Raises:
+      ConfigError: if the text is not of that form.
+    """
+    if "=" not in text:
+        raise ConfigError(f"--set expects section.key=value, got {text!r}")
+    path, raw = text.split("=", 1)
+    parts = path.strip().split(".")
+    if not all(parts) or len(parts) > 2:
+        raise ConfigError(f"--set expects section.key=value, got {text!r}")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    if len(parts) == 1:
+        return {parts[0]: value}
+    return {parts[0]: {parts[1]: value}}
+
+
+def load_config(name: str, scale: str = "paper", overrides: typing.Sequence[str] = (),
+                seed: int | None = None) -> Config:
+    """Build the validated :class:`Config` for ``name`` at ``scale`` with ``--set`` overrides.
+
+    Args:
+      name: one of :data:`CONFIG_NAMES`.
+      scale: one of :data:`SCALE_NAMES`.
+      overrides: strings ``section.key=value``.
+      seed: if given, replaces ``seed``.
+
+    Raises:
+      ConfigError: unknown name, scale, key, wrong type or impossible value.
+    """
+    if name not in CONFIG_NAMES:
+        raise ConfigError(f"unknown config '{name}'; allowed: {', '.join(CONFIG_NAMES)}")
+    if scale not in SCALE_NAMES:
+        raise ConfigError(f"unknown scale '{scale}'; allowed: {', '.join(SCALE_NAMES)}")
+    config = Config(name=name, scale=scale)
+    algo = _read_yaml(CONFIG_DIR / f"{name}.yaml")
+    config = _apply(config, algo, source=f"configs/{name}.yaml")
+    preset = _read_yaml(CONFIG_DIR / "scales" / f"{scale}.yaml")
+    config = _apply(config, preset, source=f"configs/scales/{scale}.yaml", allowed=SCALE_KEYS)
+    for text in overrides:
+        config = _apply(config, parse_override(text), source=f"--set {text}")
+    if seed is not None:
+        config = dataclasses.replace(config, seed=seed)
+    return validate(config)
+
+
+def to_dict(config: Config) -> dict[str, Any]:
+    """Plain nested dict of ``config`` (tuples as lists), for YAML/JSON."""
+
+    def plain(obj: Any) -> Any:
+        if dataclasses.is_dataclass(obj):
+            return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        if isinstance(obj, tuple):
+            return [plain(v) for v in obj]
+        return obj
+
+    return plain(config)
+
+
+def from_dict(data: Mapping[str, Any]) -> Config:
+    """Inverse of :func:`to_dict`, validated (used when resuming a run)."""
+    return validate(_apply(Config(), data, source="saved config"))
+
+
+def save_config(config: Config, path: str | Path) -> None:
+    """Write the resolved config as YAML."""
+    Path(path).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+
+
+def load_saved_config(path: str | Path) -> Config:
+    """Read a config written by :func:`save_config`."""
+    return from_dict(_read_yaml(Path(path)))
+
+
+__all__ = [
+    "AgentConfig",
+    "CONFIG_NAMES",
+    "Config",
+    "ConfigError",
+    "EnvConfig",
+    "EvalConfig",
+    "SCALE_NAMES",
+    "ScheduleConfig",
+    "TrainConfig",
+    "load_config",
+    "load_saved_config",
+    "parse_override",
+    "save_config",
+    "to_dict",
+    "from_dict",
+    "validate",
+]

@@ -1,0 +1,87 @@
+"""Config loading, overrides and validation."""
+
+import dataclasses
+
+import pytest
+
+from rararl_jax.config import (
+    CONFIG_NAMES,
+    SCALE_NAMES,
+    ConfigError,
+    load_config,
+    load_saved_config,
+    save_config,
+)
+
+
+@pytest.mark.parametrize("name", CONFIG_NAMES)
+@pytest.mark.parametrize("scale", SCALE_NAMES)
+def test_every_config_and_scale_loads(name, scale):
+    c = load_config(name, scale)
+    assert c.name == name and c.scale == scale
+    assert c.chunk_iters >= 1 and c.num_chunks >= 1
+
+
+def test_algorithm_fields_follow_the_paper():
+    paper = {n: load_config(n, "paper") for n in CONFIG_NAMES}
+    assert paper["dqn"].protagonist.num_heads == 1
+    assert all(paper[n].protagonist.num_heads == 10 for n in CONFIG_NAMES[1:])
+    assert paper["bsdqnrand"].schedule.perturbation == "random"
+    assert paper["bsdqnadv"].schedule.perturbation == "adversary"
+    assert paper["bsdqnrandriskaverse"].protagonist.risk_lambda == 0.1
+    assert paper["bsdqnadvriskaverse"].adversary.risk_lambda == 0.1
+    assert paper["bsdqnadv"].protagonist.risk_lambda == 0.0
+    c = paper["bsdqnadvriskaverse"]
+    assert (c.schedule.xi, c.schedule.m, c.schedule.n) == (550_000, 10, 1)
+    assert c.train.batch_size == 32 and c.train.target_period == 1000
+    assert c.train.replay_capacity == 100_000 and c.train.gamma == 0.99
+    assert c.protagonist.learning_rate == 1e-4
+    assert (c.train.eps_begin, c.train.eps_finish, c.train.eps_end) == (10_000, 500_000, 0.02)
+
+
+def test_scales_change_sizes_not_the_algorithm():
+    for name in CONFIG_NAMES:
+        p, s = load_config(name, "paper"), load_config(name, "smoke")
+        for agent in ("protagonist", "adversary"):
+            a, b = getattr(p, agent), getattr(s, agent)
+            assert (a.num_heads, a.risk_lambda, a.mask_rate, a.heads_per_update) == (
+                b.num_heads, b.risk_lambda, b.mask_rate, b.heads_per_update)
+        assert p.schedule.perturbation == s.schedule.perturbation
+
+
+def test_set_overrides_and_types():
+    c = load_config("bsdqn", "smoke", ["train.gamma=0.9", "protagonist.mlp_features=[8, 8]",
+                                       "env.obs_type=pixels", "seed=3"])
+    assert c.train.gamma == 0.9 and c.protagonist.mlp_features == (8, 8)
+    assert c.env.obs_type == "pixels" and c.seed == 3
+    assert isinstance(load_config("bsdqn", "smoke", ["train.gamma=1"]).train.gamma, float)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (("nope", "cpu", ()), "unknown config 'nope'; allowed: dqn"),
+        (("dqn", "huge", ()), "unknown scale 'huge'"),
+        (("dqn", "cpu", ("train.bogus=1",)), "unknown config key 'train.bogus'"),
+        (("dqn", "cpu", ("bogus.x=1",)), "unknown config section 'bogus'"),
+        (("dqn", "cpu", ("train.batch_size=abc",)), "'train.batch_size' must be an integer"),
+        (("dqn", "cpu", ("train.batch_size=1.5",)), "'train.batch_size' must be an integer"),
+        (("dqn", "cpu", ("env.num_envs=-4",)), "'env.num_envs' must be > 0"),
+        (("dqn", "cpu", ("env.obs_type=rgb",)), "must be one of pixels, state"),
+        (("dqn", "cpu", ("train.gamma=2",)), "'train.gamma' must be in"),
+        (("dqn", "cpu", ("protagonist.heads_per_update=2",)), "heads_per_update"),
+        (("dqn", "cpu", ("nokey",)), "--set expects section.key=value"),
+        (("dqn", "cpu", ("env.num_envs=6",)), "multiple or a divisor"),
+    ],
+)
+def test_bad_input_is_one_clear_line(args, match):
+    with pytest.raises(ConfigError, match=match) as err:
+        load_config(*args)
+    assert "\n" not in str(err.value)
+
+
+def test_saved_config_round_trips(tmp_path):
+    c = load_config("bsdqnadvriskaverse", "cpu", ["protagonist.mlp_features=[32]"], seed=7)
+    save_config(c, tmp_path / "config.yaml")
+    assert load_saved_config(tmp_path / "config.yaml") == c
+    assert dataclasses.asdict(c) == dataclasses.asdict(load_saved_config(tmp_path / "config.yaml"))
