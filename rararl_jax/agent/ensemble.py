@@ -1,0 +1,178 @@
+"""Ensemble statistics, risk-adjusted values, action selection, bootstrap masks.
+
+Paper Sec. IV: the ensemble of k Q-heads estimates the variance of the
+value (eq. 5, with 1/k); the protagonist acts on ``Q - lambda_P Var`` (eq. 1,
+risk-averse), the adversary on ``Q + lambda_A Var`` (eq. 2, risk-seeking).
+In training ``Q`` is the head drawn for the current episode, at test time the
+head mean. All functions are pure and jittable; ``lam``, ``epsilon`` and
+``rate`` may be traced (sweepable), ``k`` and ``heads_per_update`` are static.
+
+Arrays ``q`` are ``[batch, head, action]`` as returned by
+:class:`rararl_jax.agent.network.EnsembleQNetwork`.
+"""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+
+#: ``sign`` for :func:`risk_adjusted`: protagonist (risk-averse, eq. 1).
+RISK_AVERSE = -1.0
+#: ``sign`` for :func:`risk_adjusted`: adversary (risk-seeking, eq. 2).
+RISK_SEEKING = 1.0
+
+
+def head_mean(q: jax.Array) -> jax.Array:
+    """Mean over heads, ``Q~(s, a) = 1/k sum_i Q^i(s, a)`` (Sec. IV-B).
+
+    Args:
+      q: float [B, k, A].
+
+    Returns:
+      float [B, A].
+    """
+    chex.assert_rank(q, 3)
+    return jnp.mean(q, axis=1)
+
+
+def head_variance(q: jax.Array) -> jax.Array:
+    """Variance over heads with 1/k normalisation (eq. 5).
+
+    Args:
+      q: float [B, k, A].
+
+    Returns:
+      float [B, A]: ``1/k sum_i (Q^i - Q~)^2``.
+    """
+    chex.assert_rank(q, 3)
+    return jnp.var(q, axis=1)
+
+
+def risk_adjusted(
+    q: jax.Array, var: jax.Array, lam: jax.Array | float, sign: float
+) -> jax.Array:
+    """Risk-adjusted values ``Q + sign * lam * Var`` (eqs. 1 and 2).
+
+    Args:
+      q: float [B, A] values of the acting head (or the head mean).
+      var: float [B, A] head variance (:func:`head_variance`).
+      lam: scalar (traced ok) risk coefficient, 0.1 in the risk variants.
+      sign: -1 for the risk-averse protagonist (eq. 1), +1 for the
+        risk-seeking adversary (eq. 2).
+
+    Returns:
+      float [B, A].
+    """
+    chex.assert_equal_shape([q, var])
+    return q + sign * lam * var
+
+
+def action_values(
+    q_all: jax.Array,
+    head_idx: jax.Array,
+    lam: jax.Array | float,
+    sign: float,
+    use_mean: bool | jax.Array,
+) -> jax.Array:
+    """Values an agent acts greedily on (eqs. 1-2 with Sec. IV-B's head choice).
+
+    Training (``use_mean=False``): ``Q`` is the episode's drawn head
+    ``q_all[b, head_idx[b]]``; testing (``use_mean=True``): the head mean.
+    The variance is always over all k heads.
+
+    Args:
+      q_all: float [B, k, A].
+      head_idx: int [B], each env's head for this episode.
+      lam: scalar risk coefficient (traced ok).
+      sign: -1 protagonist, +1 adversary.
+      use_mean: Python bool (static) or traced bool scalar.
+
+    Returns:
+      float [B, A].
+    """
+    chex.assert_rank([q_all, head_idx], [3, 1])
+    var = head_variance(q_all)
+    mean = head_mean(q_all)
+    drawn = jnp.take_along_axis(q_all, head_idx[:, None, None].astype(jnp.int32), axis=1)[:, 0]
+    if isinstance(use_mean, bool):
+        q = mean if use_mean else drawn
+    else:
+        q = jnp.where(use_mean, mean, drawn)
+    return risk_adjusted(q, var, lam, sign)
+
+
+def draw_heads(key: jax.Array, batch: int, k: int) -> jax.Array:
+    """Uniform head index per env (redrawn at each episode start, Alg. 1).
+
+    Args:
+      key: typed PRNG key.
+      batch: number of envs B (static).
+      k: number of heads (static).
+
+    Returns:
+      int32 [B] in [0, k).
+    """
+    return jax.random.randint(key, (batch,), 0, k, dtype=jnp.int32)
+
+
+def epsilon_greedy(
+    key: jax.Array, values: jax.Array, epsilon: jax.Array | float
+) -> jax.Array:
+    """Epsilon-greedy actions: uniform with prob. epsilon, else argmax.
+
+    Ties in the argmax go to the lowest action index.
+
+    Args:
+      key: typed PRNG key.
+      values: float [B, A].
+      epsilon: scalar or [B] exploration rate (traced ok).
+
+    Returns:
+      int32 [B].
+    """
+    chex.assert_rank(values, 2)
+    b, a = values.shape
+    k_explore, k_action = jax.random.split(key)
+    greedy = jnp.argmax(values, axis=-1).astype(jnp.int32)
+    rand = jax.random.randint(k_action, (b,), 0, a, dtype=jnp.int32)
+    explore = jax.random.uniform(k_explore, (b,)) < epsilon
+    return jnp.where(explore, rand, greedy)
+
+
+def bootstrap_mask(
+    key: jax.Array,
+    batch: int,
+    k: int,
+    rate: jax.Array | float = 1.0,
+    heads_per_update: int = 5,
+) -> jax.Array:
+    """Bootstrap weights ``[batch, k]`` for one update (Sec. IV-B, Alg. 1).
+
+    Reading (docs/paper_notes.md): integer Poisson(rate) counts per
+    (sample, head) -- rate 1 is a true bootstrap with replacement -- zeroed
+    outside a random subset of ``heads_per_update`` heads, the same subset for
+    the whole batch, redrawn per update. The paper's literal ``q = 0.03`` is
+    ``rate=0.03`` (then most entries are 0).
+
+    Args:
+      key: typed PRNG key.
+      batch: B (static).
+      k: number of heads (static).
+      rate: Poisson rate (traced ok).
+      heads_per_update: heads trained per update (static, clipped to k).
+
+    Returns:
+      float32 [B, k] of non-negative integer counts.
+    """
+    if heads_per_update < 1:
+        raise ValueError(f"heads_per_update must be >= 1, got {heads_per_update}")
+    k_counts, k_heads = jax.random.split(key)
+    counts = jax.random.poisson(k_counts, rate, (batch, k)).astype(jnp.float32)
+    if heads_per_update >= k:
+        return counts
+    # rank of each head under a random permutation; keep ranks < heads_per_update
+    order = jax.random.permutation(k_heads, k)
+    ranks = jnp.zeros((k,), jnp.int32).at[order].set(jnp.arange(k, dtype=jnp.int32))
+    keep = (ranks < heads_per_update).astype(jnp.float32)  # [k]
+    return counts * keep[None, :]

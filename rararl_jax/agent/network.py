@@ -1,0 +1,93 @@
+"""Ensemble Q-network: Nature-DQN (or MLP) torso, shared Dense, k heads.
+
+Paper Fig. 2: an 84x84x12 stack of four RGB frames goes through three
+convolutions to a 3136-vector, a Dense 512, and is then copied to ``k``
+branches, each a Dense producing ``Q^i(s, .)``. The ``k`` heads are computed
+in one batched op: a single ``Dense(k * A)`` reshaped to ``[B, k, A]``, which
+is mathematically identical to ``k`` separate Dense(A) heads on the shared
+512-vector.
+
+Output axis order: ``[batch, head, action]``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+TORSOS = ("nature", "mlp")
+
+
+class NatureTorso(nn.Module):
+    """Nature-DQN convolutions (Mnih et al. 2015): uint8 NHWC -> [B, 3136]."""
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Args: x uint8/float [B, 84, 84, C] (uint8 is scaled by 1/255)."""
+        if x.dtype == jnp.uint8:
+            x = x.astype(jnp.float32) / 255.0
+        x = x.astype(jnp.float32)
+        x = nn.relu(nn.Conv(32, (8, 8), strides=(4, 4), padding="VALID")(x))
+        x = nn.relu(nn.Conv(64, (4, 4), strides=(2, 2), padding="VALID")(x))
+        x = nn.relu(nn.Conv(64, (3, 3), strides=(1, 1), padding="VALID")(x))
+        return x.reshape((x.shape[0], -1))  # [B, 7*7*64 = 3136]
+
+
+class MLPTorso(nn.Module):
+    """ReLU MLP for float32 state vectors [B, D]."""
+
+    features: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Args: x float [B, D]. Returns [B, features[-1]]."""
+        x = x.astype(jnp.float32)
+        for f in self.features:
+            x = nn.relu(nn.Dense(f)(x))
+        return x
+
+
+class EnsembleQNetwork(nn.Module):
+    """k-head ensemble Q-network (paper Fig. 2; ``dqn`` is k = 1).
+
+    Attributes:
+      num_heads: ensemble size k.
+      num_actions: A (9 for the driving env).
+      torso: ``"nature"`` (pixels, uint8 [B, 84, 84, 12]) or ``"mlp"``
+        (state vectors, float32 [B, D]).
+      mlp_features: hidden sizes of the MLP torso.
+      hidden: width of the shared Dense after the torso (512 in the paper).
+    """
+
+    num_heads: int
+    num_actions: int = 9
+    torso: str = "nature"
+    mlp_features: Sequence[int] = (256, 256)
+    hidden: int = 512
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        """Q-values of every head.
+
+        Args:
+          obs: uint8 [B, H, W, C] pixels (``torso="nature"``) or float32
+            [B, D] states (``torso="mlp"``).
+
+        Returns:
+          float32 [B, k, A]: ``q[b, i, a] = Q^i(s_b, a)``.
+        """
+        if self.torso == "nature":
+            chex.assert_rank(obs, 4)
+            h = NatureTorso(name="torso")(obs)
+        elif self.torso == "mlp":
+            chex.assert_rank(obs, 2)
+            h = MLPTorso(tuple(self.mlp_features), name="torso")(obs)
+        else:
+            raise ValueError(f"torso must be one of {TORSOS}, got {self.torso!r}")
+        h = nn.relu(nn.Dense(self.hidden, name="shared")(h))
+        q = nn.Dense(self.num_heads * self.num_actions, name="heads")(h)
+        return q.reshape((q.shape[0], self.num_heads, self.num_actions))  # [B, k, A]
