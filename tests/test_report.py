@@ -1,0 +1,303 @@
+"""Tests for rararl_jax.report: Table 1 numbers, files, figures and claims."""
+
+from __future__ import annotations
+
+import copy
+import csv
+import os
+import re
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from rararl_jax import report
+
+STEPS = (1000, 2000, 3000)
+SEEDS = (0, 1)
+# Paper Table 1 values as the true best seed means.
+BASE = {
+    "dqn": {"none": -0.80, "random": -3.0, "adversarial": -4.0},
+    "bsdqn": {"none": -0.90, "random": -1.1, "adversarial": -2.5},
+    "bsdqnrand": {"none": -0.10, "random": -1.0, "adversarial": -2.1},
+    "bsdqnrandriskaverse": {"none": -0.09, "random": -0.4, "adversarial": -2.0},
+    "bsdqnadv": {"none": -0.30, "random": -0.5, "adversarial": -1.0},
+    "bsdqnadvriskaverse": {"none": -0.08, "random": -0.1, "adversarial": -0.1},
+}
+# Seed offsets: mean 0, std across seeds (ddof=0) 0.2.
+SEED_OFF = {0: 0.2, 1: -0.2}
+# Step at which each config peaks; other steps are 0.5 and 1.0 lower.
+PEAK = {c: STEPS[i % 3] for i, c in enumerate(report.CONFIG_ORDER)}
+
+
+def _cat(cfg, cond, seed, step):
+    drop = 0.5 * abs(STEPS.index(step) - STEPS.index(PEAK[cfg]))
+    return BASE[cfg][cond] - drop + SEED_OFF[seed]
+
+
+def make_rows(configs=report.CONFIG_ORDER, with_td=False):
+    rows = []
+    for cfg in configs:
+        for seed in SEEDS:
+            for step in STEPS:
+                for cond in report.CONDITION_ORDER:
+                    r = {
+                        "config": cfg, "seed": seed, "step": step, "condition": cond,
+                        "total_progress": step / 1000 + seed, "pure_progress": step / 2000,
+                        "catastrophe": _cat(cfg, cond, seed, step),
+                        "total_progress_std": 0.1, "pure_progress_std": 0.05,
+                        "catastrophe_std": 0.3, "episodes": 5,
+                    }
+                    if with_td and "adv" in cfg:
+                        r["td_p"] = 0.1 * step / 1000 + seed
+                        r["td_a"] = -0.1 * step / 1000 - seed
+                    rows.append(r)
+    return rows
+
+
+def fake_table(values):
+    """values[cfg][cond] = best -> a table1-shaped dict."""
+    return {c: {k: {"best": v, "std": 0.0, "step": 1, "seeds": 2} for k, v in d.items()}
+            for c, d in values.items()}
+
+
+def _png_size(path):
+    assert os.path.getsize(path) > 1000
+    with Image.open(path) as im:
+        im.load()
+        return im.size
+
+
+# --------------------------------------------------------------------------- rows
+
+
+def test_rows_roundtrip(tmp_path):
+    rows = make_rows(configs=("dqn",))
+    rows[0]["catastrophe"] = np.float32(-0.5)
+    rows[0]["step"] = np.int64(7)
+    p = report.save_rows(rows, tmp_path / "sub" / "rows.jsonl")
+    back = report.load_rows(p)
+    assert len(back) == len(rows)
+    assert back[0]["catastrophe"] == -0.5 and back[0]["step"] == 7
+    assert back[5] == rows[5]
+
+
+# --------------------------------------------------------------------------- table 1
+
+
+def test_table1_hand_computed():
+    t = report.table1(make_rows())
+    assert list(t) == list(report.CONFIG_ORDER)
+    # dqn peaks at 1000: seed values -3.0+0.2, -3.0-0.2 -> mean -3.0, std 0.2.
+    e = t["dqn"]["random"]
+    assert e["step"] == 1000 and e["seeds"] == 2
+    assert e["best"] == pytest.approx(-3.0) and e["std"] == pytest.approx(0.2)
+    # bsdqn peaks at 2000, bsdqnrand at 3000.
+    assert t["bsdqn"]["adversarial"]["step"] == 2000
+    assert t["bsdqn"]["adversarial"]["best"] == pytest.approx(-2.5)
+    assert t["bsdqnrand"]["none"]["step"] == 3000
+    for cfg in report.CONFIG_ORDER:
+        for cond in report.CONDITION_ORDER:
+            assert t[cfg][cond]["best"] == pytest.approx(BASE[cfg][cond])
+            assert t[cfg][cond]["std"] == pytest.approx(0.2)
+            assert t[cfg][cond]["step"] == PEAK[cfg]
+
+
+def test_table1_std_asymmetric_seeds():
+    rows = [
+        {"config": "dqn", "seed": s, "step": st, "condition": "none", "catastrophe": v}
+        for s, st, v in [(0, 10, -1.0), (1, 10, -3.0), (2, 10, -2.0),
+                         (0, 20, -0.5), (1, 20, -1.5), (2, 20, -4.0)]
+    ]
+    e = report.table1(rows)["dqn"]["none"]
+    # step 10 mean -2.0, step 20 mean -2.0 -> tie goes to earliest step.
+    assert e["step"] == 10 and e["best"] == pytest.approx(-2.0)
+    assert e["std"] == pytest.approx(np.std([-1.0, -3.0, -2.0]))
+    rows[3]["catastrophe"] = 0.0  # step 20 mean now -5.5/3 > -2.0
+    e = report.table1(rows)["dqn"]["none"]
+    assert e["step"] == 20 and e["best"] == pytest.approx(-5.5 / 3)
+    assert e["std"] == pytest.approx(np.std([0.0, -1.5, -4.0]))
+
+
+def test_table1_missing_configs_and_conditions_omitted():
+    rows = [r for r in make_rows(configs=("dqn", "bsdqnadv"))
+            if not (r["config"] == "bsdqnadv" and r["condition"] == "random")]
+    t = report.table1(rows)
+    assert set(t) == {"dqn", "bsdqnadv"}
+    assert set(t["bsdqnadv"]) == {"none", "adversarial"}
+    assert set(t["dqn"]) == set(report.CONDITION_ORDER)
+
+
+def test_write_table1(tmp_path):
+    md, csv_path = report.write_table1(make_rows(), tmp_path, scale="smoke", seeds=2, note="fake")
+    text = open(md, encoding="utf-8").read()
+    assert "No Perturb" in text and "Random Perturb" in text and "Adv. Perturb" in text
+    assert "smoke" in text and "seeds: 2" in text and "catastrophe" in text and "fake" in text
+    assert "| dqn | -0.80 ± 0.20 | -3.00 ± 0.20 | -4.00 ± 0.20 |" in text
+    # bsdqnadvriskaverse is best in every column.
+    assert ("| bsdqnadvriskaverse | **-0.08 ± 0.20** | **-0.10 ± 0.20** | **-0.10 ± 0.20** |"
+            in text)
+    assert len(re.findall(r"\*\*-?\d", text)) == 3  # one bold cell per column
+    # Row order follows CONFIG_ORDER.
+    pos = [text.index(f"| {c} |") for c in report.CONFIG_ORDER]
+    assert pos == sorted(pos)
+    with open(csv_path, newline="") as f:
+        recs = list(csv.DictReader(f))
+    assert len(recs) == 18
+    assert list(recs[0]) == ["config", "condition", "best", "std", "step", "seeds"]
+    t = report.table1(make_rows())
+    for r in recs:
+        e = t[r["config"]][r["condition"]]
+        assert float(r["best"]) == e["best"] and float(r["std"]) == e["std"]
+        assert int(r["step"]) == e["step"] and int(r["seeds"]) == 2
+
+
+def test_table1_markdown_bold_per_column_and_missing():
+    t = fake_table({"dqn": {"none": -1.0, "random": -2.0},
+                    "bsdqn": {"none": -0.5, "random": -3.0, "adversarial": -1.0}})
+    md = report.table1_markdown(t)
+    assert "| dqn | -1.00 ± 0.00 | **-2.00 ± 0.00** | — |" in md
+    assert "| bsdqn | **-0.50 ± 0.00** | -3.00 ± 0.00 | **-1.00 ± 0.00** |" in md
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def test_learning_curves_png(tmp_path):
+    rows = make_rows()
+    p = report.plot_learning_curves(rows, "adversarial", tmp_path / "c.png", xi=1500, title="t")
+    w, h = _png_size(p)
+    assert 1200 <= w <= 1600 and 350 <= h <= 500
+    paths = report.plot_all_curves(rows, tmp_path / "all", xi=1500)
+    assert [os.path.basename(q) for q in paths] == [
+        "curves_none.png", "curves_random.png", "curves_adversarial.png"]
+    for q in paths:
+        w, h = _png_size(q)
+        assert 1200 <= w <= 1600 and 350 <= h <= 500
+    with pytest.raises(ValueError, match="condition"):
+        report.plot_learning_curves(rows, "bogus", tmp_path / "x.png", xi=None)
+
+
+def test_learning_curves_single_seed(tmp_path):
+    rows = [r for r in make_rows() if r["seed"] == 0]
+    p = report.plot_learning_curves(rows, "none", tmp_path / "one.png", xi=None)
+    assert _png_size(p)[0] > 1000
+
+
+def test_curve_band_uses_episode_std_for_single_seed():
+    by_step = report._seed_values(make_rows(configs=("dqn",)), "catastrophe", "none")["dqn"]
+    _, mean, band, n = report._curve(by_step)
+    np.testing.assert_allclose(band, 0.2)
+    np.testing.assert_array_equal(n, 2)
+    one = {st: {0: v[0]} for st, v in by_step.items()}
+    _, mean1, band1, _ = report._curve(one)
+    np.testing.assert_allclose(band1, 0.3)
+    np.testing.assert_allclose(mean1, mean + 0.2)
+
+
+def test_plot_td_credit(tmp_path):
+    assert report.plot_td_credit(make_rows(), tmp_path / "td.png") is None
+    assert not (tmp_path / "td.png").exists()
+    p = report.plot_td_credit(make_rows(with_td=True), tmp_path / "td.png", xi=1500)
+    w, h = _png_size(p)
+    assert 1000 <= w <= 1400 and 350 <= h <= 500
+
+
+def test_panel_indices():
+    np.testing.assert_array_equal(report._panel_indices(5, 8), np.arange(5))
+    idx = report._panel_indices(50, 8)
+    assert len(idx) == 8 and idx[0] == 0 and idx[-1] == 49
+    assert np.all(np.diff(idx) > 0)
+
+
+def test_filmstrip(tmp_path):
+    rng = np.random.default_rng(0)
+    top = rng.integers(0, 256, (40, 84, 84, 3), dtype=np.uint8)
+    bot = rng.random((6, 84, 84, 3)).astype(np.float32)
+    titles = ([f"t={i}" + (" A" if i % 10 == 0 else "") for i in range(40)], None)
+    p = report.save_filmstrip_figure(top, bot, tmp_path / "film.png", panel_titles=titles)
+    w, h = _png_size(p)
+    assert 1000 <= w <= 1600 and 250 <= h <= 500
+    with pytest.raises(ValueError, match="T, H, W, 3"):
+        report.save_filmstrip_figure(top[..., 0], bot, tmp_path / "bad.png")
+    with pytest.raises(ValueError, match="panel titles"):
+        report.save_filmstrip_figure(top, bot, tmp_path / "bad.png", panel_titles=["a", "b", "c"])
+
+
+# --------------------------------------------------------------------------- claims
+
+
+def _holds(table):
+    return [c["holds"] for c in report.summarize_claims(table)]
+
+
+def test_claims_hold_on_paper_table():
+    claims = report.summarize_claims(fake_table(BASE))
+    assert [c["holds"] for c in claims] == [True, True, True, True]
+    assert all(set(c) == {"claim", "holds", "evidence"} for c in claims)
+    # (a): advRA has adv == random, so 5/6.
+    assert "5/6" in claims[0]["evidence"] and "-4.00" in claims[0]["evidence"]
+    assert "8/8" in claims[1]["evidence"]
+    assert "4/4" in claims[2]["evidence"]
+    assert "-0.10" in claims[3]["evidence"]
+
+
+def test_claims_fail():
+    v = copy.deepcopy(BASE)
+    for c in v:
+        v[c]["adversarial"] = v[c]["random"] + 1.0
+    assert _holds(fake_table(v))[0] is False
+
+    v = copy.deepcopy(BASE)
+    v["bsdqn"]["random"] = v["bsdqn"]["adversarial"] = 0.0
+    assert _holds(fake_table(v))[1] is False
+
+    v = copy.deepcopy(BASE)
+    v["bsdqnrandriskaverse"]["random"] = -5.0
+    v["bsdqnadvriskaverse"]["adversarial"] = -5.0
+    assert _holds(fake_table(v))[2] is False  # 2/4 is not a majority
+    assert _holds(fake_table(v))[3] is False
+
+    v = copy.deepcopy(BASE)
+    v["dqn"]["adversarial"] = 0.0
+    h = _holds(fake_table(v))
+    assert h[3] is False and h[0] is True
+
+
+def test_claims_unknown_when_configs_missing():
+    assert _holds({}) == [None, None, None, None]
+    t = fake_table({c: BASE[c] for c in ("dqn", "bsdqnrand", "bsdqnadv")})
+    h = _holds(t)
+    assert h[0] is True and h[1] is None and h[2] is None and h[3] is None
+    t = fake_table({c: BASE[c] for c in ("bsdqn", "bsdqnadv", "bsdqnadvriskaverse")})
+    claims = report.summarize_claims(t)
+    assert claims[1]["holds"] is True and "missing" in claims[1]["evidence"]
+    assert claims[2]["holds"] is True and claims[3]["holds"] is True
+
+
+# --------------------------------------------------------------------------- index
+
+
+def test_write_index(tmp_path):
+    rows = make_rows(with_td=True)
+    out = tmp_path / "report"
+    paths = report.plot_all_curves(rows, out / "figs", xi=1500)
+    td = report.plot_td_credit(rows, out / "figs" / "td.png")
+    table = report.table1(rows)
+    claims = report.summarize_claims(table)
+    figures = {f"curves {i}": p for i, p in enumerate(paths)}
+    figures["td"] = td
+    idx = report.write_index(out, table=table, claims=claims, figures=figures,
+                             meta={"scale": "smoke", "seeds": 2, "wall_time_s": 3725.0,
+                                   "notes": ["fake data"], "jax": "0.0"})
+    text = open(idx, encoding="utf-8").read()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert len(links) == 4
+    for link in links:
+        assert not os.path.isabs(link)
+        assert (out / link).is_file()
+    assert "**-0.10 ± 0.20**" in text
+    assert text.count("**holds**") == 4
+    for word in ("date:", "machine:", "wall time: 3725 s", "scale: smoke", "seeds: 2",
+                 "fake data", "jax: 0.0"):
+        assert word in text
