@@ -167,7 +167,7 @@ def update(
     new_state = agent_state.replace(
         params=params, opt_state=opt_state, num_updates=agent_state.num_updates + 1
     )
-    info = {"loss": loss, "grad_norm": optax.global_norm(grads), **aux}
+    info = {"loss": loss, "grad_norm": optax.tree.norm(grads), **aux}
     return new_state, info
 
 

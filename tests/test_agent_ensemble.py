@@ -1,0 +1,98 @@
+"""Tests for rararl_jax.agent.ensemble against NumPy references."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rararl_jax.agent import (
+    action_values, bootstrap_mask, draw_heads, epsilon_greedy, head_mean, head_variance,
+    risk_adjusted,
+)
+
+TRANSFORMS = [pytest.param(lambda f: f, id="eager"), pytest.param(jax.jit, id="jit")]
+RNG = np.random.default_rng(0)
+Q = RNG.normal(size=(6, 10, 9)).astype(np.float32)
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+def test_mean_variance(tf):
+    np.testing.assert_allclose(tf(head_mean)(Q), Q.mean(1), rtol=1e-5, atol=1e-6)
+    ref = ((Q - Q.mean(1, keepdims=True)) ** 2).sum(1) / 10  # eq. 5, 1/k
+    np.testing.assert_allclose(tf(head_variance)(Q), ref, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+def test_risk_adjusted_signs(tf):
+    q, var = Q[:, 0], Q.var(1)
+    lam = jnp.float32(0.1)
+    np.testing.assert_allclose(tf(lambda a, b, l: risk_adjusted(a, b, l, -1.0))(q, var, lam), q - 0.1 * var, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(tf(lambda a, b, l: risk_adjusted(a, b, l, 1.0))(q, var, lam), q + 0.1 * var, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+@pytest.mark.parametrize("sign", [-1.0, 1.0])
+def test_action_values_train_and_test(tf, sign):
+    idx = RNG.integers(0, 10, size=6).astype(np.int32)
+    lam = 0.3
+    var = Q.var(1)
+    train = tf(lambda q, i, l: action_values(q, i, l, sign, False))(Q, idx, lam)
+    np.testing.assert_allclose(train, Q[np.arange(6), idx] + sign * lam * var, rtol=1e-5, atol=1e-5)
+    test = tf(lambda q, i, l: action_values(q, i, l, sign, True))(Q, idx, lam)
+    np.testing.assert_allclose(test, Q.mean(1) + sign * lam * var, rtol=1e-5, atol=1e-5)
+    traced = tf(lambda q, i, l, u: action_values(q, i, l, sign, u))(Q, idx, lam, jnp.bool_(True))
+    np.testing.assert_allclose(traced, test, rtol=1e-6)
+    assert train.shape == (6, 9)
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+def test_draw_heads(tf):
+    h = tf(functools.partial(draw_heads, batch=4000, k=10))(jax.random.key(0))
+    assert h.shape == (4000,) and h.dtype == jnp.int32
+    counts = np.bincount(np.asarray(h), minlength=10)
+    assert counts.min() > 300 and counts.max() < 500 and len(counts) == 10
+    assert not np.array_equal(h, draw_heads(jax.random.key(1), 4000, 10))
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+def test_epsilon_greedy(tf):
+    vals = jnp.asarray(RNG.normal(size=(5000, 9)).astype(np.float32))
+    greedy = np.argmax(np.asarray(vals), 1)
+    f = tf(epsilon_greedy)
+    a0 = f(jax.random.key(0), vals, 0.0)
+    assert a0.dtype == jnp.int32 and np.array_equal(a0, greedy)
+    a1 = np.asarray(f(jax.random.key(1), vals, 1.0))
+    assert np.abs(np.bincount(a1, minlength=9) / 5000 - 1 / 9).max() < 0.03
+    a3 = np.asarray(f(jax.random.key(2), vals, 0.3))
+    # non-greedy fraction = eps * (1 - 1/A)
+    assert np.mean(a3 != greedy) == pytest.approx(0.3 * 8 / 9, abs=0.03)
+    per_env = np.asarray(f(jax.random.key(3), vals[:2], jnp.array([0.0, 0.0])))
+    assert np.array_equal(per_env, greedy[:2])
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+@pytest.mark.parametrize("rate,hpu", [(1.0, 5), (0.03, 5), (2.5, 10)])
+def test_bootstrap_mask_statistics(tf, rate, hpu):
+    k, batch, draws = 10, 32, 400
+    f = tf(jax.vmap(lambda key, r: bootstrap_mask(key, batch, k, r, hpu), in_axes=(0, None)))
+    m = np.asarray(f(jax.random.split(jax.random.key(0), draws), jnp.float32(rate)))
+    assert m.shape == (draws, batch, k) and m.dtype == np.float32
+    assert np.all(m == np.round(m)) and m.min() >= 0
+    if rate >= 1.0:
+        # the trained subset: heads with any nonzero count (exact with high prob.)
+        active = (m > 0).any(1).sum(-1)
+        assert np.all(active == hpu)
+    # subset is the same for the whole batch; statistics over active heads only
+    keep_probe = np.asarray(jax.vmap(lambda key: bootstrap_mask(key, batch, k, 50.0, hpu))(
+        jax.random.split(jax.random.key(0), draws)))
+    subset = (keep_probe > 0).any(1)  # same keys -> same subsets at rate 50
+    assert np.all(subset.sum(-1) == hpu)
+    assert np.all(((keep_probe > 0) == subset[:, None, :]))
+    vals = m.transpose(0, 2, 1)[np.broadcast_to(subset[:, :, None], (draws, k, batch))]
+    assert vals.mean() == pytest.approx(rate, rel=0.05, abs=0.003)
+    assert vals.var() == pytest.approx(rate, rel=0.08, abs=0.003)
+    assert np.all(m.transpose(0, 2, 1)[~subset] == 0)
+    # every head gets picked across draws
+    assert np.all(subset.mean(0) > 0.3 * hpu / k)
