@@ -792,3 +792,58 @@ def write_index(
     with open(path, "w", encoding="utf-8") as f:
         f.write("\n".join(lines) + "\n")
     return path
+
+
+_TRAINING_PANELS = (
+    ("episode_return", "training return per episode (eq. 1)"),
+    ("total_progress", "total progress per episode (eq. 2)"),
+    ("catastrophe", "catastrophe reward per episode"),
+    ("protagonist_loss", "protagonist TD loss"),
+)
+
+
+def plot_training_curves(
+    metrics_rows: Iterable[Mapping[str, Any]], path: str | os.PathLike, *, xi: int | None = None
+) -> str:
+    """The learning curve of one training run, from its ``metrics.jsonl`` rows.
+
+    Four subplots over env steps (training-time episode return, total
+    progress, catastrophe reward per episode and the protagonist's TD loss),
+    one line per seed with the seed mean in black, and a blue line at ``xi``.
+
+    Args:
+      metrics_rows: rows written by :mod:`rararl_jax.runner` (keys ``seed``,
+        ``step`` and the panel metrics).
+      path: output PNG.
+      xi: step perturbations start, or None.
+
+    Returns:
+      The path written.
+    """
+    rows = list(metrics_rows)
+    seeds = sorted({r["seed"] for r in rows})
+    fig = Figure(figsize=(14, 3.6))
+    axes = fig.subplots(1, len(_TRAINING_PANELS))
+    for ax, (key, label) in zip(axes, _TRAINING_PANELS):
+        per_seed = []
+        for k, seed in enumerate(seeds):
+            pts = sorted((r["step"], r.get(key)) for r in rows if r["seed"] == seed)
+            steps = np.array([p[0] for p in pts], float)
+            vals = np.array([np.nan if p[1] is None else p[1] for p in pts], float)
+            per_seed.append((steps, vals))
+            ax.plot(steps, vals, color=f"C{k % 10}", lw=1.0, alpha=0.55 if len(seeds) > 1 else 1.0,
+                    label=f"seed {seed}" if len(seeds) <= 8 else None)
+        if len(seeds) > 1 and per_seed and all(len(s[0]) == len(per_seed[0][0]) for s in per_seed):
+            with np.errstate(all="ignore"):
+                mean = np.nanmean(np.stack([v for _, v in per_seed]), axis=0)
+            ax.plot(per_seed[0][0], mean, color="black", lw=2.0, label="mean")
+        _draw_xi(ax, xi, label=False)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(_fmt_steps))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, frameon=False)
+    name = rows[0].get("config", "") if rows else ""
+    fig.suptitle(f"training: {name}", fontsize=11)
+    fig.subplots_adjust(left=0.05, right=0.99, top=0.84, bottom=0.17, wspace=0.25)
+    return _save(fig, path)

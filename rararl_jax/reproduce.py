@@ -1,0 +1,149 @@
+"""The paper's pipeline in one command: train six configs, evaluate, write Table 1 and figures.
+
+``python -m rararl_jax.reproduce --scale {smoke,cpu,paper} [--seeds S] [--out DIR]``
+
+1. trains ``dqn, bsdqn, bsdqnrand, bsdqnrandriskaverse, bsdqnadv,
+   bsdqnadvriskaverse`` (seeds vmapped) into ``OUT/runs/NAME`` (a run that is
+   already complete is reused, a partial one resumed);
+2. evaluates every policy snapshot of every config under no, random and
+   adversarial perturbation, the adversary being the final trained adversary
+   of ``bsdqnadvriskaverse`` (seed 0), as the paper does;
+3. writes ``table1.md``, ``table1.csv``, ``curves_{none,random,adversarial}.png``,
+   ``td_credit.png``, ``filmstrip.png``, ``curves.jsonl`` and an ``index.md``
+   that shows them and says claim by claim whether the paper's findings hold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import jax
+import numpy as np
+
+from rararl_jax import checkpoint as ckpt
+from rararl_jax import evaluate as ev
+from rararl_jax import report
+from rararl_jax.config import CONFIG_NAMES, SCALE_NAMES, ConfigError, load_config
+from rararl_jax.runner import run
+
+ADV_SOURCE = "bsdqnadvriskaverse"
+ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")
+
+
+def _is_complete(run_dir: Path) -> bool:
+    if not (run_dir / "training.png").exists():
+        return False
+    return bool(ckpt.list_snapshots(run_dir / "snapshots"))
+
+
+def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
+              configs: Sequence[str] = CONFIG_NAMES, log: Callable[[str], None] = print) -> dict:
+    """Train every config (skipping complete runs, resuming partial ones); wall seconds per config."""
+    walls = {}
+    for name in configs:
+        run_dir = out / "runs" / name
+        if _is_complete(run_dir):
+            log(f"[{name}] already trained in {run_dir}")
+            continue
+        t = time.perf_counter()
+        partial = (run_dir / "checkpoints").exists() and any((run_dir / "checkpoints").iterdir())
+        config = None if partial else load_config(name, scale, overrides)
+        run(config, run_dir, num_seeds=seeds, resume=partial, log=log)
+        walls[name] = time.perf_counter() - t
+    return walls
+
+
+def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
+              steps: int = 120) -> str:
+    """Fig. 6: one protagonist, top row with the trained adversary, bottom with random perturbation."""
+    config, _, snaps = ev.load_run(protagonist_run)
+    params = jax.tree.map(lambda x: np.asarray(x)[0], ckpt.load_snapshot(snaps[-1][1])["protagonist"])
+    env = ev.build_env(config, max_steps=steps)
+    prot = ev.network_actor(config, "protagonist", params)
+    rows = []
+    for pert in (ev.network_actor(adversary[0], "adversary", adversary[1]), ev.random_actor()):
+        _, (frames, actors) = ev.run_episodes(env, prot, pert, jax.random.key(ev.EVAL_SEED),
+                                              num_episodes=1, max_steps=steps, record=True,
+                                              perturb_every=config.eval.perturb_every)
+        rows.append((np.asarray(frames)[:, 0], np.asarray(actors)[:, 0]))
+    frames_top, frames_bottom = rows[0][0], rows[1][0]
+    titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
+    return report.save_filmstrip_figure(frames_top, frames_bottom, path,
+                                        panel_titles=(titles[0], titles[1]))
+
+
+def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),
+              log: Callable[[str], None] = print) -> Path:
+    """Run the whole pipeline; returns the path of ``index.md``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    walls = train_all(scale, seeds, out, overrides, log=log)
+    train_s = time.perf_counter() - t0
+
+    adversary = ev.final_adversary(out / "runs" / ADV_SOURCE)
+    rows = []
+    for name in CONFIG_NAMES:
+        rows += ev.evaluate_run(out / "runs" / name, adversary, log=log)
+    report.save_rows(rows, out / "curves.jsonl")
+
+    xi = load_config(ADV_SOURCE, scale, overrides).schedule.xi
+    report.write_table1(rows, out, scale=scale, seeds=seeds,
+                        note=f"adversary: final {ADV_SOURCE} adversary (seed 0)")
+    figures = {}
+    for path in report.plot_all_curves(rows, out, xi=xi):
+        figures[Path(path).stem] = Path(path).name
+    td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
+    td = report.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
+    if td:
+        figures["td_credit"] = "td_credit.png"
+    figures["filmstrip"] = Path(filmstrip(out, out / "runs" / "bsdqn", adversary,
+                                          out / "filmstrip.png")).name
+    table = report.table1(rows)
+    claims = report.summarize_claims(table)
+    meta = {
+        "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
+                   f"on {jax.devices()[0].platform}",
+        "wall_time_s": round(time.perf_counter() - t0, 1),
+        "scale": scale,
+        "seeds": seeds,
+        "notes": f"training wall time {train_s:.0f}s; per config: "
+                 + ", ".join(f"{k} {v:.0f}s" for k, v in walls.items()),
+    }
+    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    index = report.write_index(out, table=table, claims=claims, figures=figures, meta=meta)
+    log(f"wrote {index}")
+    return Path(index)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rararl_jax.reproduce``."""
+    from rararl_jax.cli import _guard
+
+    p = argparse.ArgumentParser(prog="python -m rararl_jax.reproduce",
+                                description="Train the six configs, evaluate them, write Table 1 and figures.")
+    p.add_argument("--scale", default="cpu", help=f"one of {', '.join(SCALE_NAMES)} (default cpu)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--out", default=None, help="results directory (default results/SCALE)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    args = p.parse_args(argv)
+
+    def go() -> int:
+        if args.scale not in SCALE_NAMES:
+            raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
+        reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides)
+        return 0
+
+    return _guard(go)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

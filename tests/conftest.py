@@ -1,0 +1,24 @@
+"""Shared fixtures. The smoke-scale runs are trained once per session and reused."""
+
+from __future__ import annotations
+
+import pytest
+
+from rararl_jax.config import CONFIG_NAMES
+
+
+@pytest.fixture(scope="session")
+def smoke_results(tmp_path_factory):
+    """A results folder whose runs/NAME holds every config trained at smoke scale via the CLI."""
+    from rararl_jax.cli import train_main
+
+    root = tmp_path_factory.mktemp("results")
+    for name in CONFIG_NAMES:
+        rc = train_main(["--config", name, "--scale", "smoke", "--out", str(root / "runs" / name)])
+        assert rc == 0, name
+    return root
+
+
+@pytest.fixture(scope="session")
+def smoke_runs(smoke_results):
+    return smoke_results / "runs"

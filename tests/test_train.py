@@ -1,0 +1,147 @@
+"""The trainer end to end at smoke scale: CLI, phases, resume, seeds, sharding, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from rararl_jax import checkpoint as ckpt
+from rararl_jax.cli import train_main
+from rararl_jax.config import CONFIG_NAMES, load_config
+from rararl_jax.runner import read_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _final_params(run_dir: Path):
+    snaps = ckpt.list_snapshots(run_dir / "snapshots")
+    return ckpt.load_snapshot(snaps[-1][1])
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree.leaves(tree)]
+
+
+@pytest.mark.parametrize("name", CONFIG_NAMES)
+def test_each_config_writes_outputs_and_runs_every_phase(smoke_runs, name):
+    run_dir = smoke_runs / name
+    for f in ("config.yaml", "run.json", "metrics.jsonl", "training.png"):
+        assert (run_dir / f).stat().st_size > 0, f
+    assert ckpt.list_snapshots(run_dir / "snapshots")
+    assert any(p.name.isdigit() for p in (run_dir / "checkpoints").iterdir())
+    cfg = load_config(name, "smoke")
+    rows = read_metrics(run_dir)
+    assert len(rows) == cfg.num_chunks
+    last = rows[-1]
+    assert last["step"] == cfg.num_chunks * cfg.chunk_iters * cfg.env.num_envs
+    assert last["protagonist_updates"] > 0
+    # Protagonist-only phase: the first chunk ends at xi, before any perturbation.
+    assert rows[0]["step"] <= cfg.schedule.xi
+    assert rows[0]["adversary_steps"] == rows[0]["random_steps"] == 0
+    if cfg.schedule.perturbation == "adversary":
+        assert last["adversary_steps"] > 0 and last["adversary_updates"] > 0
+        assert last["random_steps"] == 0
+        # ~1 perturbation step per m + n = 11 steps after xi.
+        after = last["step"] - cfg.schedule.xi
+        assert abs(last["adversary_steps"] - after / 11) <= cfg.env.num_envs * 2
+    elif cfg.schedule.perturbation == "random":
+        assert last["random_steps"] > 0 and last["adversary_steps"] == 0
+        assert last["adversary_updates"] == 0
+    else:
+        assert last["adversary_steps"] == last["random_steps"] == last["adversary_updates"] == 0
+    assert all(np.isfinite(r["protagonist_loss"]) for r in rows[1:])
+
+
+def test_resume_in_a_fresh_process_equals_uninterrupted(smoke_runs, tmp_path):
+    name = "bsdqnadvriskaverse"
+    out = tmp_path / "resumed"
+    assert train_main(["--config", name, "--scale", "smoke", "--out", str(out), "--max-chunks", "1"]) == 0
+    assert len(read_metrics(out)) == 1
+    proc = subprocess.run(
+        [sys.executable, "-m", "rararl_jax.train", "--resume", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "resumed" in proc.stdout
+    ref, got = _final_params(smoke_runs / name), _final_params(out)
+    for a, b in zip(_leaves(ref), _leaves(got)):
+        np.testing.assert_array_equal(a, b)
+    drop = ("wall_seconds", "steps_per_s")
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]  # noqa: E731
+    assert strip(read_metrics(out)) == strip(read_metrics(smoke_runs / name))
+
+
+def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
+    args = ["--config", "bsdqn", "--scale", "smoke", "--seeds", "4",
+            "--set", "train.total_steps=160"]
+    assert train_main(args + ["--out", str(tmp_path / "one")]) == 0
+    rows = read_metrics(tmp_path / "one")
+    assert sorted(r["seed"] for r in rows) == [0, 1, 2, 3]
+    params = _final_params(tmp_path / "one")["protagonist"]
+    kernel = np.asarray(jax.tree.leaves(params)[0])
+    assert kernel.shape[0] == 4
+    for i in range(4):
+        for j in range(i + 1, 4):
+            assert not np.allclose(kernel[i], kernel[j])
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    proc = subprocess.run(
+        [sys.executable, "-m", "rararl_jax.train", *args, "--out", str(tmp_path / "two")],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, env=env,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    info = json.loads((tmp_path / "two" / "run.json").read_text())
+    assert info["sharded"] and len(info["devices"]) == 2
+    sharded = _final_params(tmp_path / "two")["protagonist"]
+    for a, b in zip(_leaves(params), _leaves(sharded)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def _cli(args, cwd=ROOT):
+    return subprocess.run([sys.executable, "-m", "rararl_jax.train", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--config", "nope"], "unknown config 'nope'"),
+        (["--config", "dqn", "--set", "train.bogus=1"], "unknown config key 'train.bogus'"),
+        (["--config", "dqn", "--set", "train.batch_size=big"], "must be an integer"),
+        (["--config", "dqn", "--set", "env.num_envs=-2"], "must be > 0"),
+        (["--config", "dqn", "--scale", "smoke", "--out", "/proc/nope"], "not writable"),
+        (["--resume", "--out", "/nonexistent/run"], "cannot resume"),
+    ],
+)
+def test_bad_input_gives_one_error_line(args, message):
+    proc = _cli(args)
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+
+
+def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_runs / "dqn", run)
+    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+    latest = run / "checkpoints" / str(steps[-1])
+    victims = [p for p in latest.rglob("*") if p.is_file() and p.stat().st_size > 0
+               and "state" in str(p.relative_to(latest))]
+    for p in victims:
+        p.write_bytes(b"garbage")
+    before = {p: p.read_bytes() for p in latest.rglob("*") if p.is_file()}
+    proc = _cli(["--resume", "--out", str(run)])
+    assert proc.returncode == 2
+    assert "corrupt or incomplete" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert before == {p: p.read_bytes() for p in latest.rglob("*") if p.is_file()}
+    # A fresh run into a directory that already holds checkpoints is refused too.
+    proc = _cli(["--config", "dqn", "--scale", "smoke", "--out", str(run)])
+    assert proc.returncode == 2 and "already holds checkpoints" in proc.stderr
