@@ -1,0 +1,336 @@
+"""DrivingEnv: the brax ``Env`` replacing TORCS, and the project's AutoReset.
+
+One step is one control period (``EnvParams.dt`` = 0.1 s). Per step the car
+moves (see ``car.py``), the flags are computed and the reward of the paper's
+eq. (1) and the metrics of eqs. (2)-(3) are reported:
+
+    C          = ceil((st + da) / 2)
+    reward     = beta v (cos a - |sin a| - 2|p|/w) (1-st)(1-da) + r_cat C   (1)
+    total_progress = beta v (cos a - |sin a| - 2|p|/w) (1-st)(1-da)           (2)
+    pure_progress  = beta v (cos a - |sin a|) (1-st)(1-da)                   (3)
+    catastrophe    = r_cat C
+
+with v in m/s, so beta v = 0.75 at the 30 m/s speed limit (well below
+|r_cat| = 2.5). The paper writes 2p/w; |p| is used so the penalty is symmetric.
+
+Episodes end by truncation at ``max_steps`` or by termination after
+``stuck_limit`` consecutive stuck steps; a crash (damage) does not end them.
+
+Observations: ``pixels`` uint8 [84, 84, 12], the last four RGB frames oldest
+first (the first frame repeated after a reset; the stack is ``state.obs``
+itself, not duplicated in the pipeline state); ``state`` float32 [11] (layout
+in :data:`STATE_OBS_LAYOUT`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import io
+import os
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from rararl_jax.env import car as car_lib
+from rararl_jax.env import render as render_lib
+from rararl_jax.env import track as track_lib
+
+
+@contextlib.contextmanager
+def _silence_fds():
+    """Silence Python- and C-level stdout/stderr (brax prints warp import noise)."""
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in saved + [devnull]:
+            os.close(fd)
+
+
+with _silence_fds():
+    from brax.envs import base as brax_base
+
+OBS_TYPES = ("pixels", "state")
+LOOKAHEAD_M = (0.0, 25.0, 50.0, 100.0)
+STATE_OBS_LAYOUT = (
+    "speed / max_speed",
+    "sin(angle to road)",
+    "cos(angle to road)",
+    "2 p / w (lateral offset, + left)",
+    "steering state in [-1, 1] (+ left)",
+    "100 * curvature at s + 0 m",
+    "100 * curvature at s + 25 m",
+    "100 * curvature at s + 50 m",
+    "100 * curvature at s + 100 m",
+    "left wall distance / wall offset",
+    "right wall distance / wall offset",
+)
+STATE_OBS_SIZE = len(STATE_OBS_LAYOUT)
+METRIC_KEYS = (
+    "reward", "total_progress", "pure_progress", "catastrophe", "damage", "stuck",
+    "speed", "offset", "angle", "distance",
+)
+
+
+@flax.struct.dataclass
+class EnvState:
+    """The project's pipeline state (in ``brax State.pipeline_state``).
+
+    Attributes:
+      car: CarState (xy, heading, speed, steer, s).
+      offset: lateral offset p of the car (m, + left).
+      angle: heading minus road direction (rad).
+      step: int32 steps taken in this episode.
+      stuck_count: int32 consecutive stuck steps.
+    """
+
+    car: car_lib.CarState
+    offset: jnp.ndarray
+    angle: jnp.ndarray
+    step: jnp.ndarray
+    stuck_count: jnp.ndarray
+
+
+def _as_key(rng):
+    """Accept typed keys and raw uint32 [2] keys; return a typed key."""
+    if jnp.issubdtype(rng.dtype, jax.dtypes.prng_key):
+        return rng
+    return jax.random.wrap_key_data(rng)
+
+
+def reward_terms(params: car_lib.EnvParams, width, speed, angle, offset, stuck, damage):
+    """Eqs. (1)-(3) and the catastrophe reward for one step.
+
+    Args:
+      params: EnvParams (beta, r_cat).
+      width: road width w (m).
+      speed, angle, offset: v (m/s), a (rad), p (m) after the step.
+      stuck, damage: float32 flags st, da.
+
+    Returns:
+      dict with ``reward`` (eq. 1), ``total_progress`` (eq. 2),
+      ``pure_progress`` (eq. 3) and ``catastrophe`` (r_cat C).
+    """
+    ok = (1.0 - stuck) * (1.0 - damage)
+    c = jnp.ceil((stuck + damage) / 2.0)
+    base = jnp.cos(angle) - jnp.abs(jnp.sin(angle))
+    pure = params.beta * speed * base * ok
+    total = params.beta * speed * (base - 2.0 * jnp.abs(offset) / width) * ok
+    cat = params.r_cat * c
+    return {"reward": total + cat, "total_progress": total, "pure_progress": pure, "catastrophe": cat}
+
+
+@functools.lru_cache(maxsize=8)
+def _renderer(name: str, width: float, wall_margin: float) -> render_lib.Renderer:
+    return render_lib.Renderer(track_lib.get_track(name, width, wall_margin))
+
+
+class DrivingEnv(brax_base.Env):
+    """Car on a closed track (brax Env). See the module docstring.
+
+    Args:
+      track: track name, one of ``TRACK_NAMES``.
+      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [11]).
+      view: camera for pixels and ``render``: "first_person" or "top_down".
+      max_steps: episode length limit (truncation).
+      stuck_limit: consecutive stuck steps that end an episode (termination).
+      params: EnvParams (physics and reward constants); defaults if None.
+      width: road width w (m).
+      wall_margin: distance from road edge to wall (m).
+    """
+
+    def __init__(self, track: str = "michigan", obs_type: str = "pixels", view: str = "first_person",
+                 max_steps: int = 1000, stuck_limit: int = 50, params: car_lib.EnvParams | None = None,
+                 width: float = 12.0, wall_margin: float = 2.0):
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"unknown obs_type {obs_type!r}; allowed: {', '.join(OBS_TYPES)}")
+        if view not in render_lib.VIEWS:
+            raise ValueError(f"unknown view {view!r}; allowed: {', '.join(render_lib.VIEWS)}")
+        if int(max_steps) < 1 or int(stuck_limit) < 1:
+            raise ValueError(f"max_steps and stuck_limit must be >= 1, got {max_steps}, {stuck_limit}")
+        self.track = track_lib.get_track(track, width, wall_margin)
+        self.track_name, self._width, self._wall_margin = track, float(width), float(wall_margin)
+        self.obs_type, self.view = obs_type, view
+        self.max_steps, self.stuck_limit = int(max_steps), int(stuck_limit)
+        self.params = car_lib.EnvParams() if params is None else params
+        self._lookahead = jnp.asarray(LOOKAHEAD_M, jnp.float32)
+
+    @property
+    def renderer(self) -> render_lib.Renderer:
+        """The track's Renderer (built on first use, cached per track)."""
+        return _renderer(self.track_name, self._width, self._wall_margin)
+
+    @property
+    def observation_size(self):
+        """(84, 84, 12) for pixels, 11 for state."""
+        if self.obs_type == "pixels":
+            return (render_lib.IMAGE_SIZE, render_lib.IMAGE_SIZE, 12)
+        return STATE_OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        """Number of discrete actions (9)."""
+        return car_lib.NUM_ACTIONS
+
+    @property
+    def backend(self) -> str:
+        """Pure JAX kinematics, no brax physics pipeline."""
+        return "jax"
+
+    def render(self, env_state: EnvState, view: str | None = None):
+        """RGB uint8 [84, 84, 3] image of ``env_state`` from ``view`` (default: self.view)."""
+        return self.renderer.render(view or self.view, env_state.car.xy, env_state.car.heading)
+
+    def _state_obs(self, es: EnvState):
+        """float32 [11] state observation (layout: STATE_OBS_LAYOUT)."""
+        t, p = self.track, self.params
+        wall = t.wall_offset
+        curv = track_lib.curvature_at(t, es.car.s + self._lookahead) * 100.0
+        head = jnp.stack([
+            es.car.speed / p.max_speed, jnp.sin(es.angle), jnp.cos(es.angle),
+            2.0 * es.offset / t.width, es.car.steer,
+        ])
+        walls = jnp.stack([(wall - es.offset) / wall, (wall + es.offset) / wall])
+        return jnp.concatenate([head, curv, walls]).astype(jnp.float32)
+
+    def _frame(self, es: EnvState):
+        if self.obs_type == "pixels":
+            return self.render(es)
+        return self._state_obs(es)
+
+    def _random_start(self, key) -> EnvState:
+        """Random start: uniform s, near the centre, nearly aligned, moderate speed."""
+        p, t = self.params, self.track
+        k_s, k_p, k_a, k_v = jax.random.split(key, 4)
+        s = jax.random.uniform(k_s, (), minval=0.0, maxval=t.length)
+        off = jax.random.uniform(k_p, (), minval=-p.start_offset, maxval=p.start_offset)
+        ang = jax.random.uniform(k_a, (), minval=-p.start_angle, maxval=p.start_angle)
+        v = jax.random.uniform(k_v, (), minval=p.start_speed_min, maxval=p.start_speed_max)
+        xy, road = track_lib.point_at(t, s, off)
+        s, off, road = track_lib.project_local(t, xy, s)
+        car = car_lib.CarState(xy=xy, heading=car_lib.wrap_angle(road + ang), speed=v,
+                               steer=jnp.float32(0.0), s=s)
+        return EnvState(car=car, offset=off, angle=ang, step=jnp.int32(0), stuck_count=jnp.int32(0))
+
+    def _zero_metrics(self):
+        return {k: jnp.float32(0.0) for k in METRIC_KEYS}
+
+    def reset(self, rng) -> brax_base.State:
+        """Start an episode at a random position.
+
+        Args:
+          rng: a typed key (``jax.random.key``) or raw uint32 [2] key.
+
+        Returns:
+          brax State with obs, reward 0, done 0, zero metrics and info
+          {frame, first=1, terminated=0, truncated=0, rng}.
+        """
+        key, k_start = jax.random.split(_as_key(rng))
+        es = self._random_start(k_start)
+        frame = self._frame(es)
+        obs = jnp.tile(frame, (1, 1, 4)) if self.obs_type == "pixels" else frame
+        zero = jnp.float32(0.0)
+        info = {"frame": frame, "first": jnp.float32(1.0), "terminated": zero, "truncated": zero, "rng": key}
+        return brax_base.State(pipeline_state=es, obs=obs, reward=zero, done=zero,
+                               metrics=self._zero_metrics(), info=info)
+
+    def step(self, state: brax_base.State, action) -> brax_base.State:
+        """Advance one control step with ``action`` (int in [0, 9)).
+
+        Returns:
+          The next brax State; ``reward`` is eq. (1); ``metrics`` hold
+          METRIC_KEYS; ``info`` the terminated / truncated flags of this step.
+        """
+        return self._transition(state, action, None)
+
+    def _transition(self, state, action, do_reset):
+        """Plain step (do_reset None), or branch-free step-or-reset per ``do_reset``."""
+        p, t = self.params, self.track
+        es = state.pipeline_state
+        car, ci = car_lib.car_step(p, t, es.car, jnp.asarray(action, jnp.int32))
+        stuck = car_lib.is_stuck(p, car.speed, ci["angle"])
+        metrics = reward_terms(p, t.width, car.speed, ci["angle"], ci["p"], stuck, ci["damage"])
+        metrics.update(damage=ci["damage"], stuck=stuck, speed=car.speed, offset=ci["p"],
+                       angle=ci["angle"], distance=ci["distance"])
+        stuck_count = jnp.where(stuck > 0, es.stuck_count + 1, 0).astype(jnp.int32)
+        step = es.step + 1
+        terminated = (stuck_count >= self.stuck_limit).astype(jnp.float32)
+        truncated = ((step >= self.max_steps) & (terminated == 0)).astype(jnp.float32)
+        new = EnvState(car=car, offset=ci["p"], angle=ci["angle"], step=step, stuck_count=stuck_count)
+        key = state.info["rng"]
+        first = jnp.float32(0.0)
+        if do_reset is not None:
+            key_r, k_start = jax.random.split(key)
+            fresh = self._random_start(k_start)
+            sel = lambda a, b: jnp.where(do_reset, a, b)  # noqa: E731
+            new = jax.tree_util.tree_map(sel, fresh, new)
+            metrics = {k: sel(0.0, v) for k, v in metrics.items()}
+            terminated, truncated = sel(0.0, terminated), sel(0.0, truncated)
+            key = jax.tree_util.tree_map(sel, key_r, key)
+            first = sel(1.0, first).astype(jnp.float32)
+        frame = self._frame(new)
+        if self.obs_type == "pixels":
+            obs = jnp.concatenate([state.obs[..., 3:], frame], axis=-1)
+            if do_reset is not None:
+                obs = jnp.where(do_reset, jnp.tile(frame, (1, 1, 4)), obs)
+        else:
+            obs = frame
+        done = jnp.maximum(terminated, truncated)
+        info = {"frame": frame, "first": first, "terminated": terminated, "truncated": truncated, "rng": key}
+        return state.replace(pipeline_state=new, obs=obs, reward=metrics["reward"], done=done,
+                             metrics=metrics, info=info)
+
+
+class AutoReset(brax_base.Wrapper):
+    """Auto-reset with next-step semantics and fresh random starts.
+
+    ``step(state, action)`` on a state with ``done == 1`` ignores the action
+    and returns a fresh random reset (new start drawn from ``info["rng"]``,
+    frame stack restarted, reward 0, done 0, zero metrics, ``first`` = 1); on
+    ``done == 0`` it is the plain step. The final observation of every episode
+    is therefore visible (for bootstrapping truncated episodes). Branch-free:
+    for a DrivingEnv both the stepped and the reset car are computed and
+    selected before rendering (one render per step); for any other env both
+    full states are computed and tree-selected.
+    """
+
+    def step(self, state: brax_base.State, action) -> brax_base.State:
+        """Plain step, or a fresh reset where ``state.done`` is set."""
+        do_reset = state.done > 0
+        if isinstance(self.env, DrivingEnv):
+            return self.env._transition(state, action, do_reset)
+        stepped = self.env.step(state, action)
+        fresh = self.env.reset(state.info["rng"])
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(do_reset, a, b), fresh, stepped)
+
+
+def make_env(name: str = "michigan", **kwargs) -> DrivingEnv:
+    """Build a DrivingEnv by track name, validating names with clear errors.
+
+    Args:
+      name: track name (TRACK_NAMES); also accepted as ``track=``.
+      **kwargs: DrivingEnv arguments (obs_type, view, max_steps, stuck_limit,
+        params, width, wall_margin).
+
+    Returns:
+      The DrivingEnv.
+
+    Raises:
+      ValueError: unknown track / obs_type / view / keyword.
+    """
+    name = kwargs.pop("track", name)
+    if name not in track_lib.TRACK_NAMES:
+        raise ValueError(f"unknown track {name!r}; allowed: {', '.join(track_lib.TRACK_NAMES)}")
+    allowed = ("obs_type", "view", "max_steps", "stuck_limit", "params", "width", "wall_margin")
+    bad = sorted(set(kwargs) - set(allowed))
+    if bad:
+        raise ValueError(f"unknown make_env argument(s) {bad}; allowed: track, {', '.join(allowed)}")
+    return DrivingEnv(track=name, **kwargs)

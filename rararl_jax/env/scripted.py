@@ -1,0 +1,90 @@
+"""Scripted policies usable inside jit: a competent driver, a wall-seeking perturber, random.
+
+All share the signature ``policy(key, env_state, env) -> int32 action`` with
+``env_state`` the :class:`~rararl_jax.env.driving.EnvState` of one env (vmap
+over keys and states for batches) and ``env`` the (static) DrivingEnv.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from rararl_jax.env import car as car_lib
+from rararl_jax.env import track as track_lib
+
+# Distances ahead (m) where the driver checks the curvature for its speed.
+_SPEED_LOOKAHEAD = jnp.arange(0.0, 160.0, 10.0)
+
+
+def _action(steer_col, throttle_row):
+    """Action index from steer column (0 left, 1 straight, 2 right) and throttle row
+    (0 accel, 1 none, 2 brake)."""
+    return (3 * throttle_row + steer_col).astype(jnp.int32)
+
+
+def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.7, brake_frac: float = 0.5,
+                    lookahead_time: float = 1.5):
+    """Pure-pursuit driver on the centreline with curvature-based speed control.
+
+    Steering: aims at the centreline point ``max(12 m, lookahead_time * v)`` ahead; the
+    pure-pursuit curvature ``2 y / d^2`` is turned into a steering target and the
+    steer action whose rate-limited next steering state is closest is chosen.
+    Speed: the target is the lowest of ``sqrt(lat_accel_frac * a_lat_max / |k|)``
+    over the next 150 m, relaxed by the braking distance; it drives as fast as
+    that allows, up to ``max_speed``.
+
+    Args:
+      key: unused (the driver is deterministic); kept for the common signature.
+      env_state: EnvState of one env.
+      env: the DrivingEnv.
+      lat_accel_frac: fraction of the grip limit used in turns.
+      brake_frac: fraction of the braking deceleration assumed for planning.
+      lookahead_time: pure-pursuit look-ahead in seconds of travel.
+
+    Returns:
+      int32 action in [0, 9).
+    """
+    del key
+    p, t, car = env.params, env.track, env_state.car
+    v = car.speed
+    look = jnp.maximum(12.0, lookahead_time * v)
+    target, _ = track_lib.point_at(t, car.s + look, 0.0)
+    d = target - car.xy
+    y_local = -jnp.sin(car.heading) * d[0] + jnp.cos(car.heading) * d[1]
+    kappa = 2.0 * y_local / jnp.maximum(jnp.sum(d * d), 1.0)
+    steer_des = kappa / car_lib.kappa_max(p, v)
+    max_ds = p.steer_rate * p.dt
+    cands = jnp.array([1.0, 0.0, -1.0])
+    nxt = car.steer + jnp.clip(cands - car.steer, -max_ds, max_ds)
+    steer_col = jnp.argmin(jnp.abs(nxt - steer_des))
+
+    k_ahead = jnp.abs(track_lib.curvature_at(t, car.s + _SPEED_LOOKAHEAD))
+    v_safe = jnp.sqrt(lat_accel_frac * p.lat_accel_max / jnp.maximum(k_ahead, 1e-6))
+    v_allow = jnp.sqrt(v_safe**2 + 2.0 * brake_frac * p.brake * _SPEED_LOOKAHEAD)
+    v_target = jnp.minimum(p.max_speed, jnp.min(v_allow))
+    row = jnp.where(v < v_target - 0.3, 0, jnp.where(v > v_target + 1.0, 2, 1))
+    return _action(steer_col, row)
+
+
+def wall_seeker(key, env_state, env):
+    """Perturber: full steer toward the nearer wall, with throttle.
+
+    Args:
+      key: unused.
+      env_state: EnvState of one env.
+      env: the DrivingEnv.
+
+    Returns:
+      int32 action: 0 (left+accel) when the car is left of the centre
+      (p >= 0), else 2 (right+accel).
+    """
+    del key, env
+    p_pred = env_state.offset + env_state.car.speed * jnp.sin(env_state.angle) * 1.0
+    return jnp.where(p_pred >= 0, 0, 2).astype(jnp.int32)
+
+
+def random_policy(key, env_state, env):
+    """Uniformly random action in [0, 9) (int32)."""
+    del env_state, env
+    return jax.random.randint(key, (), 0, car_lib.NUM_ACTIONS, dtype=jnp.int32)
