@@ -184,9 +184,11 @@ def make_replay(
             if jnp.shape(v) != (n,):
                 raise ValueError(f"replay.add: {name} must have shape {(n,)}, got {jnp.shape(v)}")
         p = state.pos
-        put = lambda buf, v: buf.at[:, p].set(jnp.asarray(v).astype(buf.dtype))
+        # dynamic_update_slice along the slot axis: in place inside scan/donation
+        put = lambda buf, v: jax.lax.dynamic_update_index_in_dim(
+            buf, jnp.asarray(v).astype(buf.dtype), p, axis=1)
         return state.replace(
-            frames=state.frames.at[:, p].set(frame), action=put(state.action, action),
+            frames=put(state.frames, frame), action=put(state.action, action),
             reward=put(state.reward, reward), terminated=put(state.terminated, terminated),
             truncated=put(state.truncated, truncated), actor=put(state.actor, actor),
             first=put(state.first, first), pos=(p + 1) % L,
