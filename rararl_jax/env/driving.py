@@ -284,7 +284,8 @@ class DrivingEnv(brax_base.Env):
         else:
             obs = frame
         done = jnp.maximum(terminated, truncated)
-        info = {"frame": frame, "first": first, "terminated": terminated, "truncated": truncated, "rng": key}
+        info = dict(state.info)  # keeps keys that wrappers (e.g. brax EpisodeWrapper) added
+        info.update(frame=frame, first=first, terminated=terminated, truncated=truncated, rng=key)
         return state.replace(pipeline_state=new, obs=obs, reward=metrics["reward"], done=done,
                              metrics=metrics, info=info)
 

@@ -1,0 +1,78 @@
+"""Tests of rararl_jax.env.track: geometry, projection, name validation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rararl_jax  # noqa: F401  (sets XLA flags)
+from rararl_jax.env import TRACK_NAMES, get_track, make_env, project
+from rararl_jax.env import track as track_lib
+
+
+def _np_project(points, xy):
+    """Brute-force nearest point on the closed polyline: (s, p, angle)."""
+    a = points
+    b = np.roll(points, -1, axis=0)
+    ab = b - a
+    seg = np.linalg.norm(ab, axis=1)
+    t = np.clip(np.sum((xy - a) * ab, 1) / seg**2, 0, 1)
+    c = a + t[:, None] * ab
+    d2 = np.sum((xy - c) ** 2, 1)
+    i = np.argmin(d2)
+    tan = ab[i] / seg[i]
+    d = xy - c[i]
+    s = np.sum(seg[:i]) + t[i] * seg[i]
+    return s, tan[0] * d[1] - tan[1] * d[0], np.arctan2(tan[1], tan[0])
+
+
+@pytest.mark.parametrize("name", TRACK_NAMES)
+def test_track_is_closed_and_smooth(name):
+    tr = get_track(name)
+    pts = np.asarray(tr.points)
+    gaps = np.linalg.norm(np.diff(np.concatenate([pts, pts[:1]]), axis=0), axis=1)
+    np.testing.assert_allclose(gaps, float(tr.ds), rtol=0.02)
+    np.testing.assert_allclose(gaps.sum(), float(tr.length), rtol=1e-3)
+    assert tr.points.dtype == jnp.float32 and tr.curvature.shape == (tr.num_points,)
+
+
+def test_michigan_is_a_3_2_km_d_oval():
+    tr = get_track("michigan")
+    assert 3100 < float(tr.length) < 3300
+    k = np.asarray(tr.curvature)
+    assert (k >= -1e-9).all()  # counter-clockwise, no right turns
+    straight = np.isclose(k, 0.0)
+    assert straight.mean() > 0.25  # long straights
+    assert 3.9e-3 < k.max() < 4.1e-3  # wide 250 m turns
+
+
+def test_project_matches_bruteforce_and_local_search():
+    tr = get_track("road")
+    rng = np.random.default_rng(0)
+    s0 = rng.uniform(0, float(tr.length), 64)
+    p0 = rng.uniform(-8, 8, 64)
+    xy = np.stack([np.asarray(track_lib.point_at(tr, s, p)[0]) for s, p in zip(s0, p0)])
+    s, p, ang = jax.jit(jax.vmap(lambda q: project(tr, q)))(jnp.asarray(xy))
+    s_l, p_l, _ = jax.jit(jax.vmap(lambda q, h: track_lib.project_local(tr, q, h)))(
+        jnp.asarray(xy), jnp.asarray(s0 + 5.0))
+    pts = np.asarray(tr.points, np.float64)
+    for i in range(64):
+        s_np, p_np, a_np = _np_project(pts, xy[i])
+        np.testing.assert_allclose(float(p[i]), p_np, atol=2e-3)
+        assert abs(float(track_lib.wrap_ds(tr, s[i] - s_np))) < 0.05
+        assert abs(np.angle(np.exp(1j * (float(ang[i]) - a_np)))) < 1e-3
+    np.testing.assert_allclose(np.asarray(p_l), np.asarray(p), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(p), p0, atol=0.05)  # round trip through point_at
+
+
+def test_unknown_names_raise_clear_errors():
+    with pytest.raises(ValueError, match="allowed: michigan, oval, road"):
+        get_track("monza")
+    with pytest.raises(ValueError, match="allowed: michigan"):
+        make_env("monza")
+    with pytest.raises(ValueError, match="obs_type"):
+        make_env("oval", obs_type="lidar")
+    with pytest.raises(ValueError, match="view"):
+        make_env("oval", view="chase")
+    with pytest.raises(ValueError, match="unknown make_env argument"):
+        make_env("oval", speed=3)
