@@ -130,7 +130,8 @@ def reward_terms(params: car_lib.EnvParams, width, speed, angle, offset, stuck, 
 
 @functools.lru_cache(maxsize=8)
 def _renderer(name: str, width: float, wall_margin: float) -> render_lib.Renderer:
-    return render_lib.Renderer(track_lib.get_track(name, width, wall_margin))
+    with jax.ensure_compile_time_eval():  # constants, even when first used inside a trace
+        return render_lib.Renderer(track_lib.get_track(name, width, wall_margin))
 
 
 class DrivingEnv(brax_base.Env):
@@ -162,6 +163,8 @@ class DrivingEnv(brax_base.Env):
         self.max_steps, self.stuck_limit = int(max_steps), int(stuck_limit)
         self.params = car_lib.EnvParams() if params is None else params
         self._lookahead = jnp.asarray(LOOKAHEAD_M, jnp.float32)
+        if obs_type == "pixels":
+            _ = self.renderer  # build the world grid now, not inside the first trace
 
     @property
     def renderer(self) -> render_lib.Renderer:
