@@ -834,8 +834,10 @@ def plot_training_curves(
             ax.plot(steps, vals, color=f"C{k % 10}", lw=1.0, alpha=0.55 if len(seeds) > 1 else 1.0,
                     label=f"seed {seed}" if len(seeds) <= 8 else None)
         if len(seeds) > 1 and per_seed and all(len(s[0]) == len(per_seed[0][0]) for s in per_seed):
-            with np.errstate(all="ignore"):
-                mean = np.nanmean(np.stack([v for _, v in per_seed]), axis=0)
+            stacked = np.stack([v for _, v in per_seed])
+            finite = np.isfinite(stacked)
+            mean = np.where(finite.any(0), np.where(finite, stacked, 0).sum(0)
+                            / np.maximum(finite.sum(0), 1), np.nan)
             ax.plot(per_seed[0][0], mean, color="black", lw=2.0, label="mean")
         _draw_xi(ax, xi, label=False)
         ax.set_title(label, fontsize=10)

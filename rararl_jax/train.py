@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
-import chex
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -113,6 +112,7 @@ class TrainFns(NamedTuple):
     network_adversary: EnsembleQNetwork
     env: Any
     replay: Any
+    trace_count: Callable[[], int]
 
 
 def build_env(config: Config, *, max_steps: int | None = None):
@@ -157,11 +157,13 @@ def _epsilon(config: Config, step: Array, offset: int) -> Array:
     )
 
 
-def make_train(config: Config) -> TrainFns:
+def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
     """Build the pure ``init`` and ``train_chunk`` functions for ``config``.
 
     Args:
       config: a validated :class:`~rararl_jax.config.Config`.
+      max_traces: how often ``train_chunk`` may be traced before it raises
+        (the retrace guard; raise it when deliberately jitting it in several ways).
 
     Returns:
       :class:`TrainFns`.
@@ -371,11 +373,21 @@ def make_train(config: Config) -> TrainFns:
         )
         return new_state, out
 
-    @chex.assert_max_traces(n=1)
+    traces = [0]
+
     def train_chunk(state: TrainState) -> tuple[TrainState, ChunkMetrics]:
+        # Retrace guard (like chex.assert_max_traces, but per make_train call):
+        # a chunk is traced once per trainer; a second trace means shapes or
+        # static values changed between calls and every chunk would recompile.
+        traces[0] += 1
+        if traces[0] > max_traces:
+            raise RuntimeError(
+                f"train_chunk was traced {traces[0]} times (max {max_traces}): its input "
+                "shapes/dtypes changed between calls, which recompiles every chunk"
+            )
         return jax.lax.scan(_iteration, state, None, length=cfg.chunk_iters)
 
-    return TrainFns(init, train_chunk, net_p, net_a, env, buffer)
+    return TrainFns(init, train_chunk, net_p, net_a, env, buffer, lambda: traces[0])
 
 
 def c_step(actors: Array, who: int) -> Array:

@@ -86,6 +86,6 @@ def test_reproduce_smoke_writes_every_file(smoke_results):
     assert {r["config"] for r in table} == set(CONFIG_NAMES)
     assert {r["condition"] for r in table} == set(ev.CONDITIONS)
     index = (smoke_results / "index.md").read_text()
-    for fig in ("curves_none.png", "filmstrip.png", "table1"):
+    for fig in ("curves_none.png", "filmstrip.png", "Table 1"):
         assert fig in index
     assert Path(smoke_results / "curves.jsonl").read_text().count("\n") >= 6 * 3

@@ -29,6 +29,11 @@ def _leaves(tree):
     return [np.asarray(x) for x in jax.tree.leaves(tree)]
 
 
+def _biggest(tree):
+    """The largest leaf (a dense kernel, which differs across init keys; biases start at 0)."""
+    return max(_leaves(tree), key=np.size)
+
+
 @pytest.mark.parametrize("name", CONFIG_NAMES)
 def test_each_config_writes_outputs_and_runs_every_phase(smoke_runs, name):
     run_dir = smoke_runs / name
@@ -85,7 +90,7 @@ def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
     rows = read_metrics(tmp_path / "one")
     assert sorted(r["seed"] for r in rows) == [0, 1, 2, 3]
     params = _final_params(tmp_path / "one")["protagonist"]
-    kernel = np.asarray(jax.tree.leaves(params)[0])
+    kernel = _biggest(params)  # a dense kernel [4, ...]: differs by init across seeds
     assert kernel.shape[0] == 4
     for i in range(4):
         for j in range(i + 1, 4):
@@ -99,8 +104,21 @@ def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
     info = json.loads((tmp_path / "two" / "run.json").read_text())
     assert info["sharded"] and len(info["devices"]) == 2
     sharded = _final_params(tmp_path / "two")["protagonist"]
+    # Per-device batches of 2 instead of 4 pick other CPU kernels, so floats differ in
+    # the last bits, and Adam's first steps (about lr * sign(g)) can amplify that to a
+    # few lr. Each seed must still match its own unsharded twin to that precision and
+    # be far from every other seed (a seed mix-up would differ by the init scale).
+    lr = load_config("bsdqn", "smoke").protagonist.learning_rate
     for a, b in zip(_leaves(params), _leaves(sharded)):
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(a, b, atol=30 * lr, rtol=0)
+    other = _biggest(sharded)
+    for i in range(4):
+        for j in range(4):
+            if i != j:
+                assert np.abs(kernel[i] - other[j]).max() > 100 * lr
+    rows_two = read_metrics(tmp_path / "two")
+    assert [r["seed"] for r in rows_two] == [r["seed"] for r in rows]
+    assert [r["protagonist_updates"] for r in rows_two] == [r["protagonist_updates"] for r in rows]
 
 
 def _cli(args, cwd=ROOT):
@@ -145,3 +163,20 @@ def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
     # A fresh run into a directory that already holds checkpoints is refused too.
     proc = _cli(["--config", "dqn", "--scale", "smoke", "--out", str(run)])
     assert proc.returncode == 2 and "already holds checkpoints" in proc.stderr
+
+
+def test_train_chunk_retrace_guard_and_determinism():
+    from rararl_jax.train import make_train
+
+    cfg = load_config("bsdqnrand", "smoke", ["train.chunk_steps=16"])
+    fns = make_train(cfg)
+    chunk = jax.jit(fns.train_chunk)
+    s1, m1 = chunk(fns.init(jax.random.key(3)))
+    s2, m2 = chunk(fns.init(jax.random.key(3)))
+    assert fns.trace_count() == 1  # same shapes: no retrace
+    for a, b in zip(_leaves((s1.protagonist, m1)), _leaves((s2.protagonist, m2))):
+        np.testing.assert_array_equal(a, b)
+    s3, _ = chunk(fns.init(jax.random.key(4)))
+    assert not np.array_equal(_biggest(s3.protagonist.params), _biggest(s1.protagonist.params))
+    with pytest.raises(RuntimeError, match="traced 2 times"):
+        jax.jit(jax.vmap(fns.train_chunk))(jax.vmap(fns.init)(jax.random.split(jax.random.key(0), 2)))
