@@ -8,6 +8,7 @@ PyTorch (eager, channels_last, and torch.compile if it compiles quickly).
 Each number is the best of ``--reps`` timed blocks of ``--iters`` updates.
 
     python benchmarks/update_speed.py [--iters 20] [--reps 3] [--no-torch] [--no-compile]
+                                      [--torch-threads 2,1]
 
 A pixel update is ~3.45 GFLOP (forward on s and s', backward on s).
 """
@@ -73,11 +74,12 @@ def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int) -> float:
     return _time(run, iters, reps)
 
 
-def _torch_cases(iters: int, reps: int, compile_: bool) -> dict[str, float]:
+def _torch_cases(iters: int, reps: int, compile_: bool, threads: int) -> dict[str, float]:
     import torch
     import torch.nn as tnn
 
     torch.manual_seed(0)
+    torch.set_num_threads(threads)
 
     class Net(tnn.Module):
         def __init__(self, pixels: bool):
@@ -128,14 +130,14 @@ def _torch_cases(iters: int, reps: int, compile_: bool) -> dict[str, float]:
     out = {}
     for pixels in (True, False):
         name = "pixels" if pixels else "state"
-        out[f"torch eager {name}"] = _time(make(pixels), iters, reps)
+        out[f"torch eager {name} t{threads}"] = _time(make(pixels), iters, reps)
         if compile_:
             try:
                 step = torch.compile(make(pixels))
                 t0 = time.perf_counter()
                 step()
                 if time.perf_counter() - t0 < 180:
-                    out[f"torch.compile {name}"] = _time(step, iters, reps)
+                    out[f"torch.compile {name} t{threads}"] = _time(step, iters, reps)
             except Exception as e:  # noqa: BLE001  (report and go on)
                 print(f"torch.compile {name} failed: {type(e).__name__}: {e}")
     return out
@@ -147,9 +149,12 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--no-torch", action="store_true")
     ap.add_argument("--no-compile", action="store_true")
+    ap.add_argument("--torch-threads", default="2,1",
+                    help="comma list; torch's OpenMP pool collapses on a loaded 2-core box, so 1 is tried too")
     args = ap.parse_args()
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S')}  {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs, jax {jax.__version__}, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+          f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     rows = []
     for pixels in (True, False):
         for two in (False, True):
@@ -158,12 +163,15 @@ def main() -> None:
             rows.append((name, ups))
             extra = f"  (each call updates both agents: {2 * ups:.1f} agent-updates/s)" if two else ""
             print(f"{name:32s} {ups:8.1f} updates/s{extra}", flush=True)
+    print(f"load avg now {os.getloadavg()[0]:.1f}")
     if not args.no_torch:
         import torch
-        print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
-        for name, ups in _torch_cases(args.iters, args.reps, not args.no_compile).items():
-            rows.append((name, ups))
-            print(f"{name:32s} {ups:8.1f} updates/s", flush=True)
+        print(f"torch {torch.__version__}")
+        for threads in (int(t) for t in args.torch_threads.split(",")):
+            for name, ups in _torch_cases(args.iters, args.reps, not args.no_compile, threads).items():
+                rows.append((name, ups))
+                print(f"{name:32s} {ups:8.1f} updates/s", flush=True)
+    print(f"load avg now {os.getloadavg()[0]:.1f}")
     best = dict(rows)
     for kind in ("pixels", "state"):
         tb = max([v for k, v in best.items() if k.startswith("torch") and kind in k], default=None)

@@ -1,7 +1,8 @@
 """XLA flags the project sets for itself, before JAX initialises its backend.
 
 On CPU, XLA's YNN fusion of dot/convolution ops roughly doubles the speed of
-the Nature-DQN update on a 2-core machine (see docs/performance.md). Fusing
+the Nature-DQN update on a 2-core machine (see docs/perf_update.md, which also
+lists the other flags and conv formulations tried and why none was kept). Fusing
 elementwise/reduce ops as well slows the software rasteriser, so only ``dot``
 is enabled. A user who sets ``--xla_cpu_experimental_ynn_fusion_type`` in
 ``XLA_FLAGS`` themselves keeps their own value; ``RARARL_NO_XLA_FLAGS=1``
