@@ -96,3 +96,11 @@ def test_bootstrap_mask_statistics(tf, rate, hpu):
     assert np.all(m.transpose(0, 2, 1)[~subset] == 0)
     # every head gets picked across draws
     assert np.all(subset.mean(0) > 0.3 * hpu / k)
+
+
+def test_mask_and_epsilon_deterministic_per_key():
+    m0 = bootstrap_mask(jax.random.key(5), 8, 10, 1.0, 5)
+    np.testing.assert_array_equal(m0, bootstrap_mask(jax.random.key(5), 8, 10, 1.0, 5))
+    assert not np.array_equal(m0, bootstrap_mask(jax.random.key(6), 8, 10, 1.0, 5))
+    v = jnp.zeros((64, 9))
+    np.testing.assert_array_equal(epsilon_greedy(jax.random.key(1), v, 0.5), epsilon_greedy(jax.random.key(1), v, 0.5))

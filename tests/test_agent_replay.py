@@ -253,3 +253,12 @@ def test_add_checks_shapes_and_dtypes():
         rb.add(st, jnp.zeros((2, 3), jnp.float32), z, z, z, z, z, z)
     with pytest.raises(ValueError, match="reward"):
         rb.add(st, jnp.zeros((2, 3), jnp.uint8), z, jnp.zeros(3), z, z, z, z)
+
+
+def test_sample_deterministic_per_key():
+    rb = make_replay(1, 32, (1,), jnp.int32, stack=3, horizon=4, gamma=0.5, batch_size=16)
+    st = _fill(rb, _hand_trajectory())
+    a, b = rb.sample(st, jax.random.key(0), 0), rb.sample(st, jax.random.key(0), 0)
+    c = rb.sample(st, jax.random.key(1), 0)
+    np.testing.assert_array_equal(a.action, b.action)
+    assert not np.array_equal(a.action, c.action)

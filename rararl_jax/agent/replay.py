@@ -168,6 +168,7 @@ def make_replay(
     obs_shape = frame_shape[:-1] + (frame_shape[-1] * S,)
 
     def init() -> ReplayState:
+        """Empty replay (zeros, actor -1, pos = count = 0)."""
         z = lambda dt: jnp.zeros((n, L), dt)
         return ReplayState(
             frames=jnp.zeros((n, L) + frame_shape, frame_dtype),
@@ -176,6 +177,23 @@ def make_replay(
             pos=jnp.zeros((), jnp.int32), count=jnp.zeros((), jnp.int32))
 
     def add(state, frame, action, reward, terminated, truncated, actor, first) -> ReplayState:
+        """Write slot ``pos`` of every env (see the module docstring for semantics).
+
+        Args:
+          state: current :class:`ReplayState`.
+          frame: [N, *frame_shape] frame_dtype, latest frame of obs_t.
+          action: int [N]; reward: float [N]; terminated, truncated: bool [N]
+            of the env step taken from obs_t.
+          actor: int [N] who acted (0, 1, 2, or -1 for an auto-reset step).
+          first: bool [N], obs_t starts an episode.
+
+        Returns:
+          The new state (pos advanced, count capped at L).
+
+        Raises:
+          ValueError at trace time on a wrong frame dtype/shape or a wrong
+          leading axis.
+        """
         if frame.shape != (n,) + frame_shape or frame.dtype != frame_dtype:
             raise ValueError(f"replay.add: frame must be {frame_dtype} {(n,) + frame_shape}, "
                              f"got {frame.dtype} {frame.shape}")
@@ -199,6 +217,7 @@ def make_replay(
         return (state.pos - 1 - jnp.arange(L, dtype=jnp.int32)) % L
 
     def sampleable_mask(state, agent) -> jax.Array:
+        """bool [N, L]: slots ``agent`` (int, traced ok) may sample now."""
         agent = jnp.asarray(agent, jnp.int32)
         own = state.actor.astype(jnp.int32) == agent  # [N, L]
         ended = state.terminated | state.truncated
@@ -214,9 +233,11 @@ def make_replay(
         return ok
 
     def num_sampleable(state, agent) -> jax.Array:
+        """int32 scalar: number of sampleable slots of ``agent``."""
         return jnp.sum(sampleable_mask(state, agent), dtype=jnp.int32)
 
     def can_sample(state, agent) -> jax.Array:
+        """bool scalar: at least ``batch_size`` sampleable slots of ``agent``."""
         return num_sampleable(state, agent) >= batch_size
 
     def _stack(state, env, slot) -> jax.Array:
@@ -230,6 +251,17 @@ def make_replay(
         return fr.reshape(fr.shape[:-2] + (S * frame_shape[-1],))
 
     def sample(state, key, agent) -> Transition:
+        """Draw ``batch_size`` transitions of ``agent`` uniformly, with replacement.
+
+        Args:
+          state: :class:`ReplayState`.
+          key: typed PRNG key.
+          agent: 0 (protagonist, ret = +r) or 1 (adversary, ret = -r); traced ok.
+
+        Returns:
+          :class:`Transition` with leading axis ``batch_size``. If nothing is
+          sampleable the content is arbitrary: guard with ``can_sample``.
+        """
         agent = jnp.asarray(agent, jnp.int32)
         mask = sampleable_mask(state, agent).reshape(-1)
         c = jnp.cumsum(mask.astype(jnp.int32))
