@@ -92,17 +92,6 @@ def build_class_grid(track: track_lib.Track, cell: float = 0.5, kerb: float = 1.
     return grid, lo, cell
 
 
-def _pack(rgb, cls):
-    """Pack RGB uint8 [..., 3] and a class [...] into uint32 (bytes r, g, b, class)."""
-    rgb = rgb.astype(np.uint32)
-    return rgb[..., 0] | (rgb[..., 1] << 8) | (rgb[..., 2] << 16) | (np.asarray(cls, np.uint32) << 24)
-
-
-def _unpack_rgb(packed):
-    """uint32 [...] -> uint8 [..., 3] (little-endian byte order r, g, b)."""
-    return jnp.stack([packed & 255, (packed >> 8) & 255, (packed >> 16) & 255], -1).astype(jnp.uint8)
-
-
 class Renderer:
     """Factory of jittable renderers for one track (holds constant arrays only).
 
@@ -123,14 +112,21 @@ class Renderer:
         n = IMAGE_SIZE
         grid, origin, cell = build_class_grid(track, cell)
         self.grid_shape = grid.shape
-        self._grid = jnp.asarray(_pack(_PALETTE[grid], grid).ravel())
+        self._cls = jnp.asarray(grid.reshape(-1))  # [GY * GX] classes
         self._origin = jnp.asarray(origin, jnp.float32)
         self._inv_cell = np.float32(1.0 / cell)
+        top = np.linspace(0.0, 1.0, horizon)[:, None]
+        sky = ((1 - top) * np.array([105, 155, 228]) + top * np.array([195, 218, 242])).astype(np.uint8)
         wall_cols = _PALETTE[[WALL_A, WALL_B]]
-        self._wall_col = jnp.asarray(_pack(wall_cols, [WALL_A, WALL_B]))
-        self._wall_dark = jnp.asarray(_pack(wall_cols // 2, [WALL_A, WALL_B]))
-        self._top_wall = np.uint32(_pack(_PALETTE_TOP[WALL_A], WALL_A))
-        self._car_col = np.uint32(_pack(np.array([220, 20, 20], np.uint8), 0))
+        extra = np.concatenate([sky, wall_cols, wall_cols // 2, _PALETTE_TOP[[WALL_A]],
+                                np.array([[220, 20, 20]], np.uint8)])
+        # Colour table: one RGB row per grid cell, then the extra colours.
+        g = grid.size
+        self._table = jnp.asarray(np.concatenate([_PALETTE[grid].reshape(-1, 3), extra]).reshape(-1))
+        self._sky_idx = jnp.asarray(np.repeat(g + np.arange(horizon)[:, None], n, 1), jnp.int32)
+        self._wall_idx = g + horizon  # + panel (0/1), + 2 for the dark base
+        self._top_wall_idx = g + horizon + 4
+        self._car_idx = g + horizon + 5
         self.horizon, self.cam_height, self.wall_height = horizon, cam_height, wall_height
         self.wall_refine = wall_refine
         f = n / 2.0  # 90 deg horizontal field of view
@@ -144,10 +140,6 @@ class Renderer:
         self._fx = jnp.asarray(np.repeat(z[:, None], n, 1), jnp.float32)
         self._fy = jnp.asarray(-z[:, None] * u[None, :] / f, jnp.float32)
         self._row_y = jnp.asarray(np.arange(n) + 0.5, jnp.float32)
-        top = np.linspace(0.0, 1.0, horizon)[:, None]
-        sky = (1 - top) * np.array([105, 155, 228]) + top * np.array([195, 218, 242])
-        sky = np.repeat(sky[:, None, :], n, 1).astype(np.uint8)
-        self._sky = jnp.asarray(_pack(sky, 0))
         # Top-down: car at row 60, column 42, heading up.
         r = np.arange(n) + 0.5
         fwd = (60.0 - r) * top_down_scale
@@ -159,15 +151,22 @@ class Renderer:
         car[int(round(60 - hl)):int(round(60 + hl)), int(round(42 - hw)):int(round(42 + hw))] = True
         self._car_mask = jnp.asarray(car)
 
-    def _lookup(self, xy, heading, fx, fy):
-        """Packed grid colours at car-frame ground points (fx forward, fy left)."""
+    def _index(self, xy, heading, fx, fy):
+        """Flat grid cell index of car-frame ground points (fx forward, fy left)."""
         c, s = jnp.cos(heading), jnp.sin(heading)
         wx = xy[0] + c * fx - s * fy
         wy = xy[1] + s * fx + c * fy
         gy, gx = self.grid_shape
         ix = jnp.clip(((wx - self._origin[0]) * self._inv_cell).astype(jnp.int32), 0, gx - 1)
         iy = jnp.clip(((wy - self._origin[1]) * self._inv_cell).astype(jnp.int32), 0, gy - 1)
-        return self._grid.at[iy * gx + ix].get(mode="promise_in_bounds")
+        return iy * gx + ix
+
+    def _rgb(self, idx):
+        """uint8 [..., 3] colours of table rows ``idx`` (one 3-byte gather per pixel)."""
+        return self._table.at[3 * idx[..., None] + jnp.arange(3)].get(mode="promise_in_bounds")
+
+    def _is_wall(self, idx):
+        return self._cls.at[idx].get(mode="promise_in_bounds") >= WALL_A
 
     def first_person(self, xy, heading):
         """First-person view of a car at pose (xy [2], heading).
@@ -175,28 +174,26 @@ class Renderer:
         Returns:
           uint8 [84, 84, 3] RGB image.
         """
-        floor = self._lookup(xy, heading, self._fx, self._fy)  # [HF, W] packed
-        wall = (floor >> 24) >= WALL_A
-        zz = jnp.where(wall, self._z[:, None], jnp.float32(1e6))
+        idx = self._index(xy, heading, self._fx, self._fy)  # [HF, W] grid cells
+        zz = jnp.where(self._is_wall(idx), self._z[:, None], jnp.float32(1e6))
         far = jnp.min(zz, axis=0)  # [W] first wall sample along each column's ray
         near = jnp.max(jnp.where(self._z[:, None] < far[None, :], self._z[:, None], 0.0), axis=0)
         for _ in range(self.wall_refine):  # bisection on the column's ground ray
             mid = 0.5 * (near + far)
-            col = self._lookup(xy, heading, mid, mid * self._ray_y)
-            is_wall = (col >> 24) >= WALL_A
+            is_wall = self._is_wall(self._index(xy, heading, mid, mid * self._ray_y))
             far = jnp.where(is_wall, mid, far)
             near = jnp.where(is_wall, near, mid)
-        hit = self._lookup(xy, heading, far, far * self._ray_y)
-        panel = ((hit >> 24) == WALL_B).astype(jnp.int32)
+        hit = self._cls.at[self._index(xy, heading, far, far * self._ray_y)].get(mode="promise_in_bounds")
+        panel = (hit == WALL_B).astype(jnp.int32)
         h0, fv = self.horizon, self.focal_v
         top = h0 - fv * (self.wall_height - self.cam_height) / far
         bottom = h0 + fv * self.cam_height / far
         base = bottom - 0.2 * (bottom - top)  # darker base band
         ry = self._row_y[:, None]
         in_wall = (ry >= top[None, :]) & (ry <= bottom[None, :])  # [84, W]
-        wall_img = jnp.where(ry >= base[None, :], self._wall_dark[panel][None], self._wall_col[panel][None])
-        back = jnp.concatenate([self._sky, floor], axis=0)  # [84, W]
-        return _unpack_rgb(jnp.where(in_wall, wall_img, back))
+        wall_idx = self._wall_idx + panel[None, :] + 2 * (ry >= base[None, :])
+        full = jnp.concatenate([self._sky_idx, idx], axis=0)  # [84, W]
+        return self._rgb(jnp.where(in_wall, wall_idx, full))
 
     def top_down(self, xy, heading):
         """Ego-centred top-down view (car heading up, ~63 m wide).
@@ -204,9 +201,9 @@ class Renderer:
         Returns:
           uint8 [84, 84, 3] RGB image.
         """
-        img = self._lookup(xy, heading, self._td_x, self._td_y)
-        img = jnp.where((img >> 24) >= WALL_A, self._top_wall, img)
-        return _unpack_rgb(jnp.where(self._car_mask, self._car_col, img))
+        idx = self._index(xy, heading, self._td_x, self._td_y)
+        idx = jnp.where(self._is_wall(idx), self._top_wall_idx, idx)
+        return self._rgb(jnp.where(self._car_mask, self._car_idx, idx))
 
     def render(self, view: str, xy, heading):
         """Render ``view`` ("first_person" or "top_down") at a car pose."""

@@ -1,0 +1,112 @@
+"""Env steps/s of the JAX DrivingEnv against gymnasium's CarRacing-v3, measured in one run.
+
+JAX: ``AutoReset(make_env("michigan", obs_type=...))``, N envs vmapped, one
+jitted ``lax.scan`` over steps with uniformly random actions (auto-reset on);
+first-person pixels and state observations, N = 1, 16, 256. Each setting is
+timed ``--repeats`` times after a warm-up call; the best time is reported
+(the machine may be shared). CarRacing-v3 (Box2D, 96x96 RGB): one env, and two
+``AsyncVectorEnv`` workers, random continuous actions.
+
+    python benchmarks/env_speed.py [--repeats 3] [--carracing-steps 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
+import jax
+import numpy as np
+
+from rararl_jax.env import AutoReset, make_env
+
+# Steps per jitted call, per (obs_type, N): about a second of work each.
+_STEPS = {("pixels", 1): 1000, ("pixels", 16): 400, ("pixels", 256): 60,
+          ("state", 1): 4000, ("state", 16): 4000, ("state", 256): 1000}
+
+
+def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: int = 3,
+                         track: str = "michigan", view: str = "first_person") -> float:
+    """Best-of-``repeats`` env steps/s of N vmapped envs in one jitted scan."""
+    env = AutoReset(make_env(track, obs_type=obs_type, view=view))
+    reset = jax.jit(jax.vmap(env.reset))
+
+    @jax.jit
+    def run(state, key):
+        def body(state, k):
+            a = jax.random.randint(k, (num_envs,), 0, env.action_size)
+            state = jax.vmap(env.step)(state, a)
+            return state, state.reward
+        state, rewards = jax.lax.scan(body, state, jax.random.split(key, num_steps))
+        return state, rewards.sum()
+
+    state = reset(jax.random.split(jax.random.key(0), num_envs))
+    state, r = run(state, jax.random.key(1))
+    jax.block_until_ready(r)
+    best = np.inf
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state, r = run(state, jax.random.key(2 + i))
+        jax.block_until_ready((state.obs, r))
+        best = min(best, time.perf_counter() - t0)
+    return num_envs * num_steps / best
+
+
+def carracing_steps_per_second(num_steps: int = 300, workers: int = 0) -> float:
+    """CarRacing-v3 steps/s: a single env (workers=0) or an AsyncVectorEnv."""
+    import gymnasium as gym
+
+    rng = np.random.default_rng(0)
+    if workers == 0:
+        env = gym.make("CarRacing-v3")
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        t0 = time.perf_counter()
+        for _ in range(num_steps):
+            _, _, term, trunc, _ = env.step(rng.uniform([-1, 0, 0], [1, 1, 1]).astype(np.float32))
+            if term or trunc:
+                env.reset()
+        dt = time.perf_counter() - t0
+        env.close()
+        return num_steps / dt
+    env = gym.vector.AsyncVectorEnv([lambda: gym.make("CarRacing-v3") for _ in range(workers)], context="spawn")
+    env.reset(seed=0)
+    env.step(env.action_space.sample())
+    t0 = time.perf_counter()
+    for _ in range(num_steps):
+        env.step(rng.uniform([-1, 0, 0], [1, 1, 1], size=(workers, 3)).astype(np.float32))
+    dt = time.perf_counter() - t0
+    env.close()
+    return workers * num_steps / dt
+
+
+def main(argv=None) -> None:
+    """Parse arguments, run all measurements and print a Markdown table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--carracing-steps", type=int, default=300)
+    ap.add_argument("--skip-carracing", action="store_true")
+    args = ap.parse_args(argv)
+
+    rows = []
+    for obs_type in ("pixels", "state"):
+        for n in (1, 16, 256):
+            sps = jax_steps_per_second(obs_type, n, _STEPS[(obs_type, n)], args.repeats)
+            rows.append((f"DrivingEnv {obs_type}" + (" first-person" if obs_type == "pixels" else ""), n, sps))
+            print(f"  measured {rows[-1][0]} N={n}: {sps:,.0f} steps/s", flush=True)
+    ref = None
+    if not args.skip_carracing:
+        single = carracing_steps_per_second(args.carracing_steps, 0)
+        rows.append(("gymnasium CarRacing-v3 single", 1, single))
+        print(f"  measured CarRacing single: {single:,.0f} steps/s", flush=True)
+        ref = carracing_steps_per_second(args.carracing_steps, 2)
+        rows.append(("gymnasium CarRacing-v3 AsyncVectorEnv, 2 workers", 2, ref))
+    print("\n| env | N | steps/s | vs CarRacing (2 workers) |\n|---|---:|---:|---:|")
+    for name, n, sps in rows:
+        ratio = f"{sps / ref:,.1f}x" if ref else "-"
+        print(f"| {name} | {n} | {sps:,.0f} | {ratio} |")
+
+
+if __name__ == "__main__":
+    main()
