@@ -99,13 +99,12 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
                         note=f"adversary: final {ADV_SOURCE} adversary (seed 0)")
     figures = {}
     for path in report.plot_all_curves(rows, out, xi=xi):
-        figures[Path(path).stem] = Path(path).name
+        figures[Path(path).stem] = str(path)
     td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
     td = report.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
     if td:
-        figures["td_credit"] = "td_credit.png"
-    figures["filmstrip"] = Path(filmstrip(out, out / "runs" / "bsdqn", adversary,
-                                          out / "filmstrip.png")).name
+        figures["td_credit"] = str(td)
+    figures["filmstrip"] = filmstrip(out, out / "runs" / "bsdqn", adversary, out / "filmstrip.png")
     table = report.table1(rows)
     claims = report.summarize_claims(table)
     meta = {
