@@ -180,3 +180,36 @@ def test_train_chunk_retrace_guard_and_determinism():
     assert not np.array_equal(_biggest(s3.protagonist.params), _biggest(s1.protagonist.params))
     with pytest.raises(RuntimeError, match="traced 2 times"):
         jax.jit(jax.vmap(fns.train_chunk))(jax.vmap(fns.init)(jax.random.split(jax.random.key(0), 2)))
+
+
+def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "rararl_jax.train", "--config", "bsdqn", "--scale", "smoke",
+         "--set", "train.total_steps=64000", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    lines = []
+    deadline = time.time() + 300
+    for line in proc.stdout:
+        lines.append(line)
+        if "chunk 2/" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+        assert time.time() < deadline, "".join(lines)
+    rest, _ = proc.communicate(timeout=300)
+    text = "".join(lines) + rest
+    assert proc.returncode == 130, text
+    assert "stopped at chunk" in text and "Traceback" not in text
+    done = len(read_metrics(out))
+    assert done >= 2
+    steps = [int(p.name) for p in (out / "checkpoints").iterdir() if p.name.isdigit()]
+    assert max(steps) == read_metrics(out)[-1]["step"]
+    # An orbax write that was killed half-way leaves a temporary folder; resuming ignores it.
+    (out / "checkpoints" / f"{max(steps) + 999}.orbax-checkpoint-tmp-1").mkdir()
+    assert train_main(["--resume", "--out", str(out), "--max-chunks", "1"]) == 0
+    rows = read_metrics(out)
+    assert len(rows) == done + 1 and rows[-1]["chunk"] == done + 1
