@@ -284,6 +284,9 @@ class DrivingEnv(brax_base.Env):
             obs = jnp.concatenate([state.obs[..., 3:], frame], axis=-1)
             if do_reset is not None:
                 obs = jnp.where(do_reset, jnp.tile(frame, (1, 1, 4)), obs)
+            # Read the frame back from the obs: carrying the rendered frame in
+            # two outputs makes XLA CPU ~4x slower here.
+            frame = obs[..., -3:]
         else:
             obs = frame
         done = jnp.maximum(terminated, truncated)

@@ -118,11 +118,12 @@ class Renderer:
         top = np.linspace(0.0, 1.0, horizon)[:, None]
         sky = ((1 - top) * np.array([105, 155, 228]) + top * np.array([195, 218, 242])).astype(np.uint8)
         wall_cols = _PALETTE[[WALL_A, WALL_B]]
-        extra = np.concatenate([sky, wall_cols, wall_cols // 2, _PALETTE_TOP[[WALL_A]],
+        # Colour table (small, cache resident): the classes, then sky rows, wall
+        # panels (light, dark base), the top-down wall and the car.
+        table = np.concatenate([_PALETTE, sky, wall_cols, wall_cols // 2, _PALETTE_TOP[[WALL_A]],
                                 np.array([[220, 20, 20]], np.uint8)])
-        # Colour table: one RGB row per grid cell, then the extra colours.
-        g = grid.size
-        self._table = jnp.asarray(np.concatenate([_PALETTE[grid].reshape(-1, 3), extra]).reshape(-1))
+        self._table = jnp.asarray(table.reshape(-1))
+        g = len(_PALETTE)
         self._sky_idx = jnp.asarray(np.repeat(g + np.arange(horizon)[:, None], n, 1), jnp.int32)
         self._wall_idx = g + horizon  # + panel (0/1), + 2 for the dark base
         self._top_wall_idx = g + horizon + 4
@@ -162,11 +163,15 @@ class Renderer:
         return iy * gx + ix
 
     def _rgb(self, idx):
-        """uint8 [..., 3] colours of table rows ``idx`` (one 3-byte gather per pixel)."""
+        """uint8 [..., 3] colours of colour-table rows ``idx`` (a small, cached table)."""
         return self._table.at[3 * idx[..., None] + jnp.arange(3)].get(mode="promise_in_bounds")
 
+    def _class(self, idx):
+        """int32 colour classes of grid cells ``idx`` (the one big-memory gather)."""
+        return self._cls.at[idx].get(mode="promise_in_bounds").astype(jnp.int32)
+
     def _is_wall(self, idx):
-        return self._cls.at[idx].get(mode="promise_in_bounds") >= WALL_A
+        return self._class(idx) >= WALL_A
 
     def first_person(self, xy, heading):
         """First-person view of a car at pose (xy [2], heading).
@@ -174,8 +179,8 @@ class Renderer:
         Returns:
           uint8 [84, 84, 3] RGB image.
         """
-        idx = self._index(xy, heading, self._fx, self._fy)  # [HF, W] grid cells
-        zz = jnp.where(self._is_wall(idx), self._z[:, None], jnp.float32(1e6))
+        cls = self._class(self._index(xy, heading, self._fx, self._fy))  # [HF, W]
+        zz = jnp.where(cls >= WALL_A, self._z[:, None], jnp.float32(1e6))
         far = jnp.min(zz, axis=0)  # [W] first wall sample along each column's ray
         near = jnp.max(jnp.where(self._z[:, None] < far[None, :], self._z[:, None], 0.0), axis=0)
         for _ in range(self.wall_refine):  # bisection on the column's ground ray
@@ -192,7 +197,7 @@ class Renderer:
         ry = self._row_y[:, None]
         in_wall = (ry >= top[None, :]) & (ry <= bottom[None, :])  # [84, W]
         wall_idx = self._wall_idx + panel[None, :] + 2 * (ry >= base[None, :])
-        full = jnp.concatenate([self._sky_idx, idx], axis=0)  # [84, W]
+        full = jnp.concatenate([self._sky_idx, cls], axis=0)  # [84, W]
         return self._rgb(jnp.where(in_wall, wall_idx, full))
 
     def top_down(self, xy, heading):
@@ -201,9 +206,9 @@ class Renderer:
         Returns:
           uint8 [84, 84, 3] RGB image.
         """
-        idx = self._index(xy, heading, self._td_x, self._td_y)
-        idx = jnp.where(self._is_wall(idx), self._top_wall_idx, idx)
-        return self._rgb(jnp.where(self._car_mask, self._car_idx, idx))
+        cls = self._class(self._index(xy, heading, self._td_x, self._td_y))
+        cls = jnp.where(cls >= WALL_A, self._top_wall_idx, cls)
+        return self._rgb(jnp.where(self._car_mask, self._car_idx, cls))
 
     def render(self, view: str, xy, heading):
         """Render ``view`` ("first_person" or "top_down") at a car pose."""
