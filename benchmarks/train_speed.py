@@ -77,8 +77,8 @@ def make_config(obs: str, n: int, chunk_steps: int, quick: bool, extra: list[str
 def bench_jax(cfg, timed_chunks: int) -> dict:
     """Compile, warm up to learning_starts, then time ``timed_chunks`` chunks."""
     if cfg.env.obs_type == "pixels":
-        # Gap: the renderer is built lazily and fails if first built inside a trace
-        # (make_train's eval_shape); build it eagerly (it is cached per track).
+        # The renderer is built lazily and cached per track; before commit cc1e377 building
+        # it first inside make_train's eval_shape trace failed. Building it eagerly is harmless.
         build_env(cfg).renderer
     fns = make_train(cfg)
     t0 = time.perf_counter()
