@@ -310,6 +310,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     def go() -> int:
+        from rararl_jax.runner import enable_compilation_cache
+
+        enable_compilation_cache()
         adv = final_adversary(args.adversary) if args.adversary else None
         rows = evaluate_run(args.run_dir, adv, all_snapshots=args.all_snapshots)
         out = Path(args.out) if args.out else Path(args.run_dir) / "eval.json"

@@ -31,7 +31,7 @@ from rararl_jax import checkpoint as ckpt
 from rararl_jax import evaluate as ev
 from rararl_jax import report
 from rararl_jax.config import CONFIG_NAMES, SCALE_NAMES, ConfigError, load_config
-from rararl_jax.runner import run
+from rararl_jax.runner import enable_compilation_cache, run
 
 ADV_SOURCE = "bsdqnadvriskaverse"
 ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")
@@ -84,6 +84,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     """Run the whole pipeline; returns the path of ``index.md``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    enable_compilation_cache()  # evaluation programs are cached too
     t0 = time.perf_counter()
     walls = train_all(scale, seeds, out, overrides, log=log)
     train_s = time.perf_counter() - t0
