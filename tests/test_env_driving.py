@@ -254,6 +254,14 @@ def test_auto_reset_next_step_semantics():
     assert seq[:4] == [(0, 0, 0), (0, 0, 0), (1, 0, 1), (0, 1, 0)]
 
 
+def test_step_does_not_retrace(senv):
+    step = jax.jit(chex.assert_max_traces(senv.step, n=1))
+    state = senv.reset(jax.random.key(0))
+    for a in (0, 4, 8):
+        state = step(state, jnp.int32(a))
+    assert int(state.pipeline_state.step) == 3
+
+
 def test_typed_and_raw_keys_and_sizes(senv):
     a = senv.reset(jax.random.key(0))
     b = senv.reset(jax.random.key_data(jax.random.key(0)))

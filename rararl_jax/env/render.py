@@ -6,7 +6,9 @@ of colour *classes* (uint8: asphalt stripes, centre dashes, edge lines, kerbs,
 grass checker, wall panels), each a function of the nearest centreline arc
 length s and lateral offset p. Per frame, each pixel's ground point is a
 precomputed constant in the car frame; it is moved by the car pose to world
-coordinates and looked up in the grid with one gather (nearest cell).
+coordinates and looked up in the grid with one uint8 gather (nearest cell);
+the image is then one gather from a small colour table (classes, sky rows,
+wall shades). The walls' vertical extent per column is computed, not looked up.
 
 First-person camera (``view="first_person"``): pinhole, level, height
 ``cam_height`` above the ground, 90 deg horizontal field of view, horizon at
@@ -171,6 +173,7 @@ class Renderer:
         return self._cls.at[idx].get(mode="promise_in_bounds").astype(jnp.int32)
 
     def _is_wall(self, idx):
+        """Whether grid cells ``idx`` lie beyond a wall."""
         return self._class(idx) >= WALL_A
 
     def first_person(self, xy, heading):
