@@ -36,16 +36,11 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
+
+from rararl_jax.config import CONFIG_NAMES
 from matplotlib.ticker import FuncFormatter
 
-CONFIG_ORDER = (
-    "dqn",
-    "bsdqn",
-    "bsdqnrand",
-    "bsdqnrandriskaverse",
-    "bsdqnadv",
-    "bsdqnadvriskaverse",
-)
+CONFIG_ORDER = CONFIG_NAMES  # display order: the paper's Table 1 rows
 CONDITION_ORDER = ("none", "random", "adversarial")
 CONDITION_LABELS = {
     "none": "No Perturb",
@@ -606,6 +601,26 @@ def _majority(wins: int, total: int) -> bool:
     return wins * 2 > total
 
 
+def _pairwise_claim(table: Mapping, pairs: Sequence[tuple[str, str, str]], claim: str) -> dict:
+    """A claim that ``better`` beats ``worse`` (strictly) under ``cond`` for most ``pairs``."""
+    parts, wins, total, missing = [], 0, 0, []
+    for better, worse, cond in pairs:
+        a, b = _best(table, better, cond), _best(table, worse, cond)
+        if a is None or b is None:
+            name = f"{better if a is None else worse}/{cond}"
+            if name not in missing:
+                missing.append(name)
+            continue
+        ok = a > b
+        total += 1
+        wins += ok
+        parts.append(f"{cond}: {better} {a:.2f} {'>' if ok else '<='} {worse} {b:.2f}")
+    ev = f"{wins}/{total} comparisons: " + "; ".join(parts) if total else "needed configs missing"
+    if missing:
+        ev += f" (missing: {', '.join(missing)})"
+    return {"claim": claim, "holds": _majority(wins, total) if total else None, "evidence": ev}
+
+
 def summarize_claims(table: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[dict[str, Any]]:
     """Check the paper's four robustness claims against a Table 1.
 
@@ -649,52 +664,18 @@ def summarize_claims(table: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> li
     })
 
     # (b)
-    parts, wins, total, missing = [], 0, 0, []
-    for cond in ("random", "adversarial"):
-        base = _best(table, "bsdqn", cond)
-        if base is None:
-            missing.append(f"bsdqn/{cond}")
-            continue
-        for cfg in _PERTURB_TRAINED:
-            v = _best(table, cfg, cond)
-            if v is None:
-                missing.append(f"{cfg}/{cond}")
-                continue
-            ok = v > base
-            total += 1
-            wins += ok
-            parts.append(f"{cond}: {cfg} {v:.2f} {'>' if ok else '<='} bsdqn {base:.2f}")
-    ev = f"{wins}/{total} comparisons: " + "; ".join(parts) if total else "needed configs missing"
-    if missing:
-        ev += f" (missing: {', '.join(missing)})"
-    claims.append({
-        "claim": "(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and "
-                 "their risk-averse variants beat bsdqn under random and adversarial tests).",
-        "holds": _majority(wins, total) if total else None,
-        "evidence": ev,
-    })
+    pairs = [(cfg, "bsdqn", cond) for cond in ("random", "adversarial") for cfg in _PERTURB_TRAINED]
+    claims.append(_pairwise_claim(
+        table, pairs,
+        "(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and "
+        "their risk-averse variants beat bsdqn under random and adversarial tests)."))
 
     # (c)
-    parts, wins, total, missing = [], 0, 0, []
-    for risk, plain in _RISK_PAIRS:
-        for cond in ("random", "adversarial"):
-            a, b = _best(table, risk, cond), _best(table, plain, cond)
-            if a is None or b is None:
-                missing.append(f"{risk if a is None else plain}/{cond}")
-                continue
-            ok = a > b
-            total += 1
-            wins += ok
-            parts.append(f"{cond}: {risk} {a:.2f} {'>' if ok else '<='} {plain} {b:.2f}")
-    ev = f"{wins}/{total} comparisons: " + "; ".join(parts) if total else "needed configs missing"
-    if missing:
-        ev += f" (missing: {', '.join(missing)})"
-    claims.append({
-        "claim": "(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, "
-                 "bsdqnadvriskaverse > bsdqnadv under random and adversarial tests).",
-        "holds": _majority(wins, total) if total else None,
-        "evidence": ev,
-    })
+    pairs = [(risk, plain, cond) for risk, plain in _RISK_PAIRS for cond in ("random", "adversarial")]
+    claims.append(_pairwise_claim(
+        table, pairs,
+        "(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, "
+        "bsdqnadvriskaverse > bsdqnadv under random and adversarial tests)."))
 
     # (d)
     target = _best(table, "bsdqnadvriskaverse", "adversarial")
