@@ -44,6 +44,8 @@ class EnvParams:
       brake: braking deceleration (m/s^2).
       drag: rolling/air drag deceleration per (m/s)^2 (1/m), applied always.
       steer_rate: max change of the steering state per second.
+      yaw_tau: time constant (s) of the first-order lag of the yaw rate toward
+        ``v * steer * kappa_max(v)`` (yaw inertia and tyre lag); 0 = no lag.
       lat_accel_max: grip limit on lateral acceleration (m/s^2).
       min_turn_radius: tightest turn at low speed (m).
       car_half_width: car half width; the car's centre stays this far inside a wall (m).
@@ -64,6 +66,7 @@ class EnvParams:
     brake: float = 8.0
     drag: float = 0.0005
     steer_rate: float = 4.0
+    yaw_tau: float = 0.0
     lat_accel_max: float = 25.0
     min_turn_radius: float = 6.0
     car_half_width: float = 1.0
@@ -89,6 +92,8 @@ class CarState:
       speed: forward speed v (m/s), >= 0.
       steer: steering state in [-1, 1], positive = left.
       s: arc length of the car's projection on the centreline (m).
+      yaw_rate: heading rate (rad/s, + counter-clockwise), lagging the
+        steering's demand by ``EnvParams.yaw_tau``.
     """
 
     xy: jnp.ndarray
@@ -96,6 +101,7 @@ class CarState:
     speed: jnp.ndarray
     steer: jnp.ndarray
     s: jnp.ndarray
+    yaw_rate: jnp.ndarray
 
 
 def wrap_angle(a):
@@ -106,6 +112,27 @@ def wrap_angle(a):
 def kappa_max(params: EnvParams, speed):
     """Largest path curvature (1/m) the car can follow at ``speed``."""
     return jnp.minimum(1.0 / params.min_turn_radius, params.lat_accel_max / jnp.maximum(speed, 1e-3) ** 2)
+
+
+def next_steer(params: EnvParams, steer, steer_target):
+    """Steering state after one step toward ``steer_target`` (rate-limited)."""
+    max_ds = params.steer_rate * params.dt
+    return steer + jnp.clip(steer_target - steer, -max_ds, max_ds)
+
+
+def yaw_gain(params: EnvParams):
+    """Fraction of the yaw-rate demand reached in one step: 1 - exp(-dt / yaw_tau) (1 if no lag)."""
+    tau = jnp.maximum(params.yaw_tau, 1e-6)
+    return jnp.where(params.yaw_tau > 0, -jnp.expm1(-params.dt / tau), 1.0)
+
+
+def next_yaw_rate(params: EnvParams, yaw_rate, steer, v_mean, speed):
+    """Yaw rate after one step: lag toward ``v_mean * steer * kappa_max(speed)``.
+
+    ``v_mean`` is the step's mean speed, ``speed`` its final speed.
+    """
+    demand = v_mean * steer * kappa_max(params, speed)
+    return yaw_rate + yaw_gain(params) * (demand - yaw_rate)
 
 
 def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
@@ -124,13 +151,13 @@ def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
       length travelled along the track this step, signed)).
     """
     steer_target, throttle = ACTION_TABLE[action, 0], ACTION_TABLE[action, 1]
-    max_ds = params.steer_rate * params.dt
-    steer = car.steer + jnp.clip(steer_target - car.steer, -max_ds, max_ds)
+    steer = next_steer(params, car.steer, steer_target)
     acc = jnp.where(throttle > 0, params.accel, jnp.where(throttle < 0, -params.brake, 0.0))
     acc = acc - params.drag * car.speed**2
     speed = jnp.clip(car.speed + acc * params.dt, 0.0, params.max_speed)
     v_mean = 0.5 * (car.speed + speed)
-    dheading = v_mean * steer * kappa_max(params, speed) * params.dt
+    yaw_rate = next_yaw_rate(params, car.yaw_rate, steer, v_mean, speed)
+    dheading = yaw_rate * params.dt
     h_mid = car.heading + 0.5 * dheading
     xy = car.xy + v_mean * params.dt * jnp.stack([jnp.cos(h_mid), jnp.sin(h_mid)])
     heading = car.heading + dheading
@@ -147,8 +174,9 @@ def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
     angle = jnp.where(hit, wrap_angle(heading - road_angle_w), angle)
     speed = jnp.where(hit, speed * params.wall_speed_factor, speed)
     p = jnp.where(hit, p_in, p)
+    yaw_rate = jnp.where(hit, 0.0, yaw_rate)
 
-    new = CarState(xy=xy, heading=wrap_angle(heading), speed=speed, steer=steer, s=s)
+    new = CarState(xy=xy, heading=wrap_angle(heading), speed=speed, steer=steer, s=s, yaw_rate=yaw_rate)
     info = {
         "damage": hit.astype(jnp.float32),
         "p": p,

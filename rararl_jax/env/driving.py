@@ -85,7 +85,7 @@ class EnvState:
     """The project's pipeline state (in ``brax State.pipeline_state``).
 
     Attributes:
-      car: CarState (xy, heading, speed, steer, s).
+      car: CarState (xy, heading, speed, steer, s, yaw_rate).
       offset: lateral offset p of the car (m, + left).
       angle: heading minus road direction (rad).
       step: int32 steps taken in this episode.
@@ -220,7 +220,7 @@ class DrivingEnv(brax_base.Env):
         xy, road = track_lib.point_at(t, s, off)
         s, off, road = track_lib.project_local(t, xy, s)
         car = car_lib.CarState(xy=xy, heading=car_lib.wrap_angle(road + ang), speed=v,
-                               steer=jnp.float32(0.0), s=s)
+                               steer=jnp.float32(0.0), s=s, yaw_rate=jnp.float32(0.0))
         return EnvState(car=car, offset=off, angle=ang, step=jnp.int32(0), stuck_count=jnp.int32(0))
 
     def _zero_metrics(self):

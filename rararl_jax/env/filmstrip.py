@@ -11,11 +11,14 @@ from rararl_jax.env import driving
 
 def rollout(env, policy, key, num_steps: int, perturber=None, every: int = 10,
             render_frames: bool = True, view: str = "first_person"):
-    """Run ``policy`` (and every ``every``-th step ``perturber``) in one env.
+    """Run ``policy``, with one ``perturber`` step after every ``every`` policy steps.
 
-    The env is wrapped in :class:`~rararl_jax.env.driving.AutoReset`. On steps
-    ``t`` with ``t % every == every - 1`` the perturber (if given) takes full
-    control, as the paper's adversary does on its turns. Jittable (wrap with
+    The env is wrapped in :class:`~rararl_jax.env.driving.AutoReset`. The
+    schedule has period ``every + 1``: on steps ``t`` with
+    ``t % (every + 1) == every`` the perturber (if given) takes full control,
+    as the paper's adversary does on its turns (``every = 10``: 10 driver steps,
+    then 1 perturbation step, the same as ``evaluate.run_episodes(...,
+    perturb_every=10)``). Jittable (wrap with
     ``jax.jit(..., static_argnums=...)`` or call inside jit); vmappable over key.
 
     Args:
@@ -24,7 +27,7 @@ def rollout(env, policy, key, num_steps: int, perturber=None, every: int = 10,
       key: typed key.
       num_steps: number of steps (static).
       perturber: optional policy with the same signature.
-      every: perturbation period (static).
+      every: policy steps between two perturbation steps (static, >= 1).
       render_frames: also return the first-person RGB frame of every step.
       view: camera of the returned frames.
 
@@ -42,7 +45,7 @@ def rollout(env, policy, key, num_steps: int, perturber=None, every: int = 10,
         action = policy(k_pol, state.pipeline_state, env)
         perturbed = jnp.bool_(False)
         if perturber is not None:
-            perturbed = (t % every) == (every - 1)
+            perturbed = (t % (every + 1)) == every
             action = jnp.where(perturbed, perturber(k_pert, state.pipeline_state, env), action)
         state = wrapped.step(state, action)
         out = dict(state.metrics)

@@ -53,11 +53,9 @@ def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.7, brake_frac
     d = target - car.xy
     y_local = -jnp.sin(car.heading) * d[0] + jnp.cos(car.heading) * d[1]
     kappa = 2.0 * y_local / jnp.maximum(jnp.sum(d * d), 1.0)
-    steer_des = kappa / car_lib.kappa_max(p, v)
-    max_ds = p.steer_rate * p.dt
-    cands = jnp.array([1.0, 0.0, -1.0])
-    nxt = car.steer + jnp.clip(cands - car.steer, -max_ds, max_ds)
-    steer_col = jnp.argmin(jnp.abs(nxt - steer_des))
+    nxt = car_lib.next_steer(p, car.steer, jnp.array([1.0, 0.0, -1.0]))
+    yaw_next = car_lib.next_yaw_rate(p, car.yaw_rate, nxt, v, v)
+    steer_col = jnp.argmin(jnp.abs(yaw_next - v * kappa))
 
     k_ahead = jnp.abs(track_lib.curvature_at(t, car.s + _SPEED_LOOKAHEAD))
     v_safe = jnp.sqrt(lat_accel_frac * p.lat_accel_max / jnp.maximum(k_ahead, 1e-6))
