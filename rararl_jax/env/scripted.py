@@ -29,7 +29,8 @@ def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.7, brake_frac
 
     Steering: aims at the centreline point ``max(12 m, lookahead_time * v)`` ahead; the
     pure-pursuit curvature ``2 y / d^2`` is turned into a steering target and the
-    steer action whose rate-limited next steering state is closest is chosen.
+    steer action whose predicted next yaw rate (rate-limited steering, ``yaw_tau``
+    lag) is closest to ``v`` times that curvature is chosen.
     Speed: the target is the lowest of ``sqrt(lat_accel_frac * a_lat_max / |k|)``
     over the next 150 m, relaxed by the braking distance; it drives as fast as
     that allows, up to ``max_speed``.
