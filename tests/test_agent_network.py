@@ -27,7 +27,7 @@ def test_pixel_forward_shape_dtype_and_uint8_scaling():
     params = net.init(jax.random.key(0), x)
     q = jax.jit(net.apply)(params, x)
     assert q.shape == (2, 3, 9) and q.dtype == jnp.float32
-    q_float = net.apply(params, x.astype(jnp.float32) / 255.0)
+    q_float = jax.jit(net.apply)(params, x.astype(jnp.float32) / 255.0)
     np.testing.assert_allclose(np.asarray(q), np.asarray(q_float), rtol=1e-5, atol=1e-5)
     # heads differ (independently initialised slices of the batched Dense)
     assert not np.allclose(q[:, 0], q[:, 1])
@@ -55,3 +55,59 @@ def test_bad_torso_and_rank():
         EnsembleQNetwork(2, torso="resnet").init(jax.random.key(0), jnp.zeros((1, 4)))
     with pytest.raises(AssertionError):
         EnsembleQNetwork(2, torso="mlp").init(jax.random.key(0), jnp.zeros((1, 4, 4)))
+
+
+# --- conv formulations (conv_impl) -------------------------------------------------
+
+
+def test_default_conv_impl_is_dot_on_cpu():
+    from rararl_jax.agent.network import default_conv_impl
+
+    assert default_conv_impl() == ("dot" if jax.default_backend() == "cpu" else "lax")
+
+
+@pytest.mark.parametrize("impl", ["dot", "im2col"])
+def test_conv_impls_same_params_outputs_and_grads(impl):
+    x = jax.random.randint(jax.random.key(3), (2, 84, 84, 12), 0, 256).astype(jnp.uint8)
+    ref, alt = EnsembleQNetwork(num_heads=10, conv_impl="lax"), EnsembleQNetwork(num_heads=10, conv_impl=impl)
+    p_ref, p_alt = ref.init(jax.random.key(0), x), alt.init(jax.random.key(0), x)
+    # same names, shapes and initial values: params are interchangeable
+    assert jax.tree.structure(p_ref) == jax.tree.structure(p_alt)
+    for a, b in zip(jax.tree.leaves(p_ref), jax.tree.leaves(p_alt)):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert _count(p_alt) == 1_746_682
+    # non-zero biases so the bias path is checked too
+    params = jax.tree.map(lambda v: v + 0.01 * jnp.ones_like(v), p_ref)
+    q_ref, q_alt = jax.jit(ref.apply)(params, x), jax.jit(alt.apply)(params, x)
+    np.testing.assert_allclose(np.asarray(q_alt), np.asarray(q_ref), rtol=1e-4, atol=1e-5)
+    w = jax.random.normal(jax.random.key(4), q_ref.shape)
+    g_ref = jax.jit(jax.grad(lambda p: jnp.sum(w * ref.apply(p, x))))(params)
+    g_alt = jax.jit(jax.grad(lambda p: jnp.sum(w * alt.apply(p, x))))(params)
+    for a, b in zip(jax.tree.leaves(g_ref), jax.tree.leaves(g_alt)):
+        scale = float(np.abs(np.asarray(a)).max()) + 1e-12
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-5 * scale)
+
+
+@pytest.mark.parametrize("shape,k,s,c,o", [((2, 20, 20, 32), 4, 2, 32, 64), ((1, 9, 11, 5), 3, 1, 5, 7),
+                                           ((1, 23, 22, 3), 4, 4, 3, 2)])
+def test_conv_valid_dot_matches_lax_conv(shape, k, s, c, o):
+    from rararl_jax.agent.network import conv_valid_dot
+
+    x = jax.random.normal(jax.random.key(5), shape)
+    w = jax.random.normal(jax.random.key(6), (k, k, c, o))
+    ref = jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    for im2col in (False, True):
+        out = conv_valid_dot(x, w, s, im2col)
+        assert out.shape == ref.shape
+        np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-4, atol=1e-4)
+
+
+def test_dot_impl_has_no_convolution_hlo():
+    net = EnsembleQNetwork(num_heads=2, conv_impl="dot")
+    x = jnp.zeros((1, 84, 84, 12), jnp.uint8)
+    params = jax.eval_shape(net.init, jax.random.key(0), x)
+    hlo = jax.jit(jax.grad(lambda p: jnp.sum(net.apply(p, x)))).lower(params).as_text()
+    assert "convolution" not in hlo
+    with pytest.raises(ValueError, match="conv_impl"):
+        EnsembleQNetwork(2, conv_impl="fft").init(jax.random.key(0), x)

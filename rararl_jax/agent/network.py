@@ -20,20 +20,130 @@ import jax
 import jax.numpy as jnp
 
 TORSOS = ("nature", "mlp")
+CONV_IMPLS = ("lax", "dot", "im2col")
+
+
+def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = False) -> jax.Array:
+    """VALID NHWC/HWIO convolution written without any convolution HLO.
+
+    ``stride > 1`` is folded away by space-to-depth: the input is cropped to
+    the rows/cols the conv reads, reshaped ``[B, H/s, s, W/s, s, C] ->
+    [B, H/s, W/s, s*s*C]`` and the kernel ``[kh, kw, C, O] -> [kh/s, kw/s,
+    s*s*C, O]``, which turns it into a stride-1 conv with a (kh/s) x (kw/s)
+    kernel. That conv is the sum over kernel taps of a shifted slice of the
+    input times the tap's ``[s*s*C, O]`` matrix (``im2col=False``), or one dot
+    with the taps' slices concatenated on the channel axis (``im2col=True``).
+    Same math as ``lax.conv_general_dilated(x, kernel, (s, s), "VALID")`` up to
+    float summation order.
+
+    Args:
+      x: float [B, H, W, C].
+      kernel: float [kh, kw, C, O]; ``kh % stride == kw % stride == 0``.
+      stride: the conv stride (same on both axes).
+      im2col: concatenate the taps' slices and do one dot instead of a sum of dots.
+
+    Returns:
+      float [B, (H - kh) // s + 1, (W - kw) // s + 1, O].
+    """
+    kh, kw, c, o = kernel.shape
+    s = stride
+    if kh % s or kw % s:
+        raise ValueError(f"kernel {kh}x{kw} is not a multiple of stride {s}")
+    b, h, w, _ = x.shape
+    oh, ow = (h - kh) // s + 1, (w - kw) // s + 1
+    th, tw = kh // s, kw // s  # kernel taps after space-to-depth
+    if s > 1:
+        hh, ww = oh - 1 + th, ow - 1 + tw  # space-to-depth rows/cols read
+        x = x[:, : hh * s, : ww * s, :]
+        x = x.reshape(b, hh, s, ww, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, hh, ww, s * s * c)
+        kernel = kernel.reshape(th, s, tw, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(th, tw, s * s * c, o)
+    taps = [(i, j) for i in range(th) for j in range(tw)]
+    if im2col:
+        patches = jnp.concatenate([x[:, i : i + oh, j : j + ow, :] for i, j in taps], axis=-1)
+        return jnp.dot(patches, kernel.reshape(-1, o))
+    out = None
+    for i, j in taps:
+        y = jnp.dot(x[:, i : i + oh, j : j + ow, :], kernel[i, j])
+        out = y if out is None else out + y
+    return out
+
+
+class DotConv(nn.Module):
+    """VALID conv with ``nn.Conv``'s parameters (``kernel [kh, kw, C, O]``,
+    ``bias [O]``, same initialisers) computed by :func:`conv_valid_dot`."""
+
+    features: int
+    kernel_size: tuple[int, int]
+    stride: int = 1
+    im2col: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        kernel = self.param(
+            "kernel", nn.initializers.lecun_normal(),
+            (*self.kernel_size, x.shape[-1], self.features), jnp.float32,
+        )
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+        return conv_valid_dot(x, kernel, self.stride, self.im2col) + bias
+
+
+def default_conv_impl() -> str:
+    """``"dot"`` on CPU, ``"lax"`` elsewhere (see :class:`NatureTorso`)."""
+    return "dot" if jax.default_backend() == "cpu" else "lax"
 
 
 class NatureTorso(nn.Module):
-    """Nature-DQN convolutions (Mnih et al. 2015): uint8 NHWC -> [B, 3136]."""
+    """Nature-DQN convolutions (Mnih et al. 2015): uint8 NHWC -> [B, 3136].
+
+    Attributes:
+      conv_impl: ``"lax"`` (``nn.Conv``, convolution HLOs), ``"dot"``
+        (:func:`conv_valid_dot`: space-to-depth + shifted slices + dots, no
+        convolution HLO), ``"im2col"`` (same, one dot on concatenated
+        patches) or ``None`` = :func:`default_conv_impl`. All give the same
+        parameters (names ``Conv_0..2``, shapes of ``nn.Conv``) and the same
+        outputs/gradients up to float rounding, so params are interchangeable.
+
+        Why ``"dot"`` is the CPU default: the trainer runs its updates inside
+        ``lax.scan`` (an inner scan under ``lax.cond`` inside the chunk scan),
+        i.e. inside an XLA while loop, and XLA:CPU (jaxlib 0.10.2) runs
+        convolution HLOs there ~20x slower than at the top level of a jitted
+        call (jax-ml/jax#12868-like). Measured with
+        ``benchmarks/conv_in_loop.py`` (2-core Xeon, load 2.4-4.6, updates/s,
+        batch 32, k = 10; docs/perf_conv_loop.md):
+
+        ========  ==========  ====  ==========================
+        impl      standalone  scan  scan of cond(scan) (train)
+        ========  ==========  ====  ==========================
+        lax       13.3        0.6   0.5
+        dot       7.1         10.5  10.9
+        im2col    6.3         10.2  11.1
+        ========  ==========  ====  ==========================
+
+        So ``"dot"`` is ~20x faster in the trainer's loop (0.8x of the
+        standalone ``lax`` update) but ~2x slower for a standalone jitted
+        update; pass ``conv_impl="lax"`` for code that calls the update
+        outside a loop on CPU. Unrolling the inner scan does not help while the
+        outer scan is a loop, and no XLA flag tried fixed it. On GPU
+        (cuDNN) the default stays ``"lax"``.
+    """
+
+    conv_impl: str | None = None
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         """Args: x uint8/float [B, 84, 84, C] (uint8 is scaled by 1/255)."""
+        impl = self.conv_impl or default_conv_impl()
+        if impl not in CONV_IMPLS:
+            raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {impl!r}")
         if x.dtype == jnp.uint8:
             x = x.astype(jnp.float32) / 255.0
         x = x.astype(jnp.float32)
-        x = nn.relu(nn.Conv(32, (8, 8), strides=(4, 4), padding="VALID")(x))
-        x = nn.relu(nn.Conv(64, (4, 4), strides=(2, 2), padding="VALID")(x))
-        x = nn.relu(nn.Conv(64, (3, 3), strides=(1, 1), padding="VALID")(x))
+        for i, (f, k, s) in enumerate(((32, 8, 4), (64, 4, 2), (64, 3, 1))):
+            if impl == "lax":
+                conv = nn.Conv(f, (k, k), strides=(s, s), padding="VALID", name=f"Conv_{i}")
+            else:
+                conv = DotConv(f, (k, k), s, im2col=impl == "im2col", name=f"Conv_{i}")
+            x = nn.relu(conv(x))
         return x.reshape((x.shape[0], -1))  # [B, 7*7*64 = 3136]
 
 
@@ -61,6 +171,8 @@ class EnsembleQNetwork(nn.Module):
         (state vectors, float32 [B, D]).
       mlp_features: hidden sizes of the MLP torso.
       hidden: width of the shared Dense after the torso (512 in the paper).
+      conv_impl: conv formulation of the Nature torso, see
+        :class:`NatureTorso` (``None``: ``"dot"`` on CPU, ``"lax"`` else).
     """
 
     num_heads: int
@@ -68,6 +180,7 @@ class EnsembleQNetwork(nn.Module):
     torso: str = "nature"
     mlp_features: Sequence[int] = (256, 256)
     hidden: int = 512
+    conv_impl: str | None = None
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
@@ -82,7 +195,7 @@ class EnsembleQNetwork(nn.Module):
         """
         if self.torso == "nature":
             chex.assert_rank(obs, 4)
-            h = NatureTorso(name="torso")(obs)
+            h = NatureTorso(self.conv_impl, name="torso")(obs)
         elif self.torso == "mlp":
             chex.assert_rank(obs, 2)
             h = MLPTorso(tuple(self.mlp_features), name="torso")(obs)
