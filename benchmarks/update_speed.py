@@ -44,9 +44,9 @@ def _time(fn, iters: int, reps: int) -> float:
     return best
 
 
-def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int) -> float:
+def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: str | None = None) -> float:
     if pixels:
-        net = EnsembleQNetwork(K, A, torso="nature")
+        net = EnsembleQNetwork(K, A, torso="nature", conv_impl=conv_impl)
         obs = jax.random.randint(jax.random.key(0), (B, 84, 84, 12), 0, 256).astype(jnp.uint8)
     else:
         net = EnsembleQNetwork(K, A, torso="mlp")
@@ -156,10 +156,15 @@ def main() -> None:
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
           f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
     rows = []
-    for pixels in (True, False):
-        for two in (False, True):
-            ups = _jax_case(pixels, two, args.iters, args.reps)
-            name = f"jax {'pixels' if pixels else 'state'} {'2 agents' if two else '1 agent'}"
+    # Pixels: "lax" = XLA convolutions (fastest as a standalone jitted call), "dot" = the
+    # convolutions written as matmuls, the CPU default because it stays fast inside the
+    # trainer's lax.scan (see docs/perf_conv_loop.md).
+    cases = [(True, two, impl) for impl in ("lax", "dot") for two in (False, True)]
+    cases += [(False, two, None) for two in (False, True)]
+    for pixels, two, impl in cases:
+            ups = _jax_case(pixels, two, args.iters, args.reps, impl)
+            name = (f"jax {'pixels' if pixels else 'state'} {'2 agents' if two else '1 agent'}"
+                    + (f" {impl}" if impl else ""))
             rows.append((name, ups))
             extra = f"  (each call updates both agents: {2 * ups:.1f} agent-updates/s)" if two else ""
             print(f"{name:32s} {ups:8.1f} updates/s{extra}", flush=True)
@@ -176,7 +181,8 @@ def main() -> None:
     for kind in ("pixels", "state"):
         tb = max([v for k, v in best.items() if k.startswith("torch") and kind in k], default=None)
         if tb:
-            print(f"ratio jax/torch-best {kind} (1 agent): {best[f'jax {kind} 1 agent'] / tb:.2f}")
+            jb = max(v for k, v in best.items() if k.startswith(f"jax {kind} 1 agent"))
+            print(f"ratio jax-best/torch-best {kind} (1 agent): {jb / tb:.2f}")
 
 
 if __name__ == "__main__":

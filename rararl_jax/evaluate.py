@@ -194,13 +194,17 @@ class Evaluator:
       adversary: ``(adversary_config, adversary_params)`` of a trained adversary
         (one seed), or None (then the ``adversarial`` condition is skipped).
       episodes, max_steps: per condition and seed (default: the config's eval section).
+      perturb_every: protagonist actions between two perturbation actions
+        (default: the config's ``eval.perturb_every``, the paper's 10).
     """
 
     def __init__(self, config: Config, adversary: tuple[Config, Any] | None = None, *,
-                 episodes: int | None = None, max_steps: int | None = None):
+                 episodes: int | None = None, max_steps: int | None = None,
+                 perturb_every: int | None = None):
         self.config = config
         self.episodes = episodes or config.eval.episodes
         self.max_steps = max_steps or config.eval.max_steps
+        self.perturb_every = perturb_every or config.eval.perturb_every
         self.env = build_env(config, max_steps=self.max_steps)
         self.adversary = adversary
         self._fns: dict[str, Callable] = {}
@@ -220,7 +224,7 @@ class Evaluator:
                 adv_cfg = self.adversary[0]
                 pert = network_actor(adv_cfg, "adversary", adv_params)
             return run_episodes(env, prot, pert, key, num_episodes=self.episodes,
-                                max_steps=self.max_steps, perturb_every=cfg.eval.perturb_every)
+                                max_steps=self.max_steps, perturb_every=self.perturb_every)
 
         fn = jax.jit(jax.vmap(one_seed, in_axes=(0, None, None)))
         self._fns[condition] = fn
@@ -262,10 +266,11 @@ def final_adversary(run_dir: str | Path, seed_index: int = 0) -> tuple[Config, A
 
 
 def evaluate_run(run_dir: str | Path, adversary: tuple[Config, Any] | None = None, *,
-                 all_snapshots: bool = True, log: Callable[[str], None] = print) -> list[dict]:
+                 all_snapshots: bool = True, perturb_every: int | None = None,
+                 log: Callable[[str], None] = print) -> list[dict]:
     """Curve rows (see :mod:`rararl_jax.report`) for every snapshot, seed and condition."""
     config, seeds, snaps = load_run(run_dir)
-    evaluator = Evaluator(config, adversary)
+    evaluator = Evaluator(config, adversary, perturb_every=perturb_every)
     rows = []
     chosen = snaps if all_snapshots else snaps[-1:]
     for step, path in chosen:

@@ -79,25 +79,13 @@ def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
                                         panel_titles=(titles[0], titles[1]))
 
 
-def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),
-              log: Callable[[str], None] = print) -> Path:
-    """Run the whole pipeline; returns the path of ``index.md``."""
-    out = Path(out)
+def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int,
+                 runs: Path, adversary: tuple, meta: dict, note: str = "") -> Path:
+    """Table 1, figures, claims and index.md for evaluated curve rows, into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    enable_compilation_cache()  # evaluation programs are cached too
-    t0 = time.perf_counter()
-    walls = train_all(scale, seeds, out, overrides, log=log)
-    train_s = time.perf_counter() - t0
-
-    adversary = ev.final_adversary(out / "runs" / ADV_SOURCE)
-    rows = []
-    for name in CONFIG_NAMES:
-        rows += ev.evaluate_run(out / "runs" / name, adversary, log=log)
     report.save_rows(rows, out / "curves.jsonl")
-
-    xi = load_config(ADV_SOURCE, scale, overrides).schedule.xi
     report.write_table1(rows, out, scale=scale, seeds=seeds,
-                        note=f"adversary: final {ADV_SOURCE} adversary (seed 0)")
+                        note=f"adversary: final {ADV_SOURCE} adversary (seed 0). {note}".strip())
     figures = {}
     for path in report.plot_all_curves(rows, out, xi=xi):
         figures[Path(path).stem] = str(path)
@@ -105,23 +93,59 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     td = report.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
     if td:
         figures["td_credit"] = str(td)
-    figures["filmstrip"] = filmstrip(out, out / "runs" / "bsdqn", adversary, out / "filmstrip.png")
+    figures["filmstrip"] = filmstrip(out, runs / "bsdqn", adversary, out / "filmstrip.png")
     table = report.table1(rows)
     claims = report.summarize_claims(table)
-    meta = {
-        "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
-                   f"on {jax.devices()[0].platform}",
-        "wall_time_s": round(time.perf_counter() - t0, 1),
-        "scale": scale,
-        "seeds": seeds,
-        "notes": f"training wall time {train_s:.0f}s; per config: "
-                 + ", ".join(f"{k} {v:.0f}s" for k, v in walls.items()),
-    }
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
-    index = report.write_index(out, table=table, claims=claims, figures=figures, meta=meta)
-    log(f"wrote {index}")
-    return Path(index)
+    return Path(report.write_index(out, table=table, claims=claims, figures=figures, meta=meta))
+
+
+def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),
+              stress_every: int | None = None, log: Callable[[str], None] = print) -> Path:
+    """Run the whole pipeline; returns the path of ``index.md``.
+
+    With ``stress_every`` the same trained models are also evaluated with one
+    perturbation after every ``stress_every`` protagonist actions (a denser
+    attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    enable_compilation_cache()  # evaluation programs are cached too
+    t0 = time.perf_counter()
+    walls = train_all(scale, seeds, out, overrides, log=log)
+    train_s = time.perf_counter() - t0
+
+    runs = out / "runs"
+    adversary = ev.final_adversary(runs / ADV_SOURCE)
+    xi = load_config(ADV_SOURCE, scale, overrides).schedule.xi
+    machine = (f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
+               f"on {jax.devices()[0].platform}")
+    passes = [(out, None, "")]
+    if stress_every:
+        passes.append((out / f"stress-{stress_every}", stress_every,
+                       f"STRESS TEST: one perturbation after every {stress_every} protagonist "
+                       "actions (the paper uses 10)."))
+    index = None
+    for folder, every, note in passes:
+        t_eval = time.perf_counter()
+        rows = []
+        for name in CONFIG_NAMES:
+            rows += ev.evaluate_run(runs / name, adversary, perturb_every=every, log=log)
+        meta = {
+            "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+            "machine": machine,
+            "wall_time_s": round(time.perf_counter() - t0, 1),
+            "scale": scale,
+            "seeds": seeds,
+            "notes": (f"{note} " if note else "") + f"training wall time {train_s:.0f}s"
+                     + (": " + ", ".join(f"{k} {v:.0f}s" for k, v in walls.items()) if walls else
+                        " (runs reused)") + f"; evaluation {time.perf_counter() - t_eval:.0f}s",
+        }
+        path = write_report(folder, rows, scale=scale, seeds=seeds, xi=xi, runs=runs,
+                            adversary=adversary, meta=meta, note=note)
+        log(f"wrote {path}")
+        index = index or path
+    return index
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -134,12 +158,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--out", default=None, help="results directory (default results/SCALE)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--stress-every", type=int, default=None, metavar="K",
+                   help="also evaluate with one perturbation after every K protagonist actions")
     args = p.parse_args(argv)
 
     def go() -> int:
         if args.scale not in SCALE_NAMES:
             raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
-        reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides)
+        reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
+                  stress_every=args.stress_every)
         return 0
 
     return _guard(go)
