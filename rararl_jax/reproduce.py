@@ -61,7 +61,7 @@ def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
 
 
 def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
-              steps: int = 120) -> str:
+              steps: int = 120, perturb_every: int | None = None) -> str:
     """Fig. 6: one protagonist, top row with the trained adversary, bottom with random perturbation."""
     config, _, snaps = ev.load_run(protagonist_run)
     params = jax.tree.map(lambda x: np.asarray(x)[0], ckpt.load_snapshot(snaps[-1][1])["protagonist"])
@@ -71,7 +71,7 @@ def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
     for pert in (ev.network_actor(adversary[0], "adversary", adversary[1]), ev.random_actor()):
         _, (frames, actors) = ev.run_episodes(env, prot, pert, jax.random.key(ev.EVAL_SEED),
                                               num_episodes=1, max_steps=steps, record=True,
-                                              perturb_every=config.eval.perturb_every)
+                                              perturb_every=perturb_every or config.eval.perturb_every)
         rows.append((np.asarray(frames)[:, 0], np.asarray(actors)[:, 0]))
     frames_top, frames_bottom = rows[0][0], rows[1][0]
     titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
@@ -80,7 +80,8 @@ def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
 
 
 def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int,
-                 runs: Path, adversary: tuple, meta: dict, note: str = "") -> Path:
+                 runs: Path, adversary: tuple, meta: dict, note: str = "",
+                 perturb_every: int | None = None) -> Path:
     """Table 1, figures, claims and index.md for evaluated curve rows, into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     report.save_rows(rows, out / "curves.jsonl")
@@ -93,7 +94,8 @@ def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int
     td = report.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
     if td:
         figures["td_credit"] = str(td)
-    figures["filmstrip"] = filmstrip(out, runs / "bsdqn", adversary, out / "filmstrip.png")
+    figures["filmstrip"] = filmstrip(out, runs / "bsdqn", adversary, out / "filmstrip.png",
+                                     perturb_every=perturb_every)
     table = report.table1(rows)
     claims = report.summarize_claims(table)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
@@ -142,7 +144,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
                         " (runs reused)") + f"; evaluation {time.perf_counter() - t_eval:.0f}s",
         }
         path = write_report(folder, rows, scale=scale, seeds=seeds, xi=xi, runs=runs,
-                            adversary=adversary, meta=meta, note=note)
+                            adversary=adversary, meta=meta, note=note, perturb_every=every)
         log(f"wrote {path}")
         index = index or path
     return index
