@@ -150,12 +150,7 @@ def run_episodes(
         nxt = jax.vmap(env.step)(st, actions)
         met = nxt.metrics
         pert = (actor == schedule.ADVERSARY).astype(jnp.float32)
-        acc = EpisodeMetrics(
-            total_progress=acc.total_progress + alive * met["total_progress"],
-            pure_progress=acc.pure_progress + alive * met["pure_progress"],
-            catastrophe=acc.catastrophe + alive * met["catastrophe"],
-            reward=acc.reward + alive * met["reward"],
-            length=acc.length + alive,
+        acc = rollout.add_step(acc, met, alive)._replace(
             perturbations=acc.perturbations + alive * pert,
             td_p=acc.td_p + td_p,
             td_a=acc.td_a + td_a,

@@ -103,3 +103,25 @@ def env_actors(actor: Array, done: Array) -> Array:
 def step_envs(env: Any, env_state: Any, actions: Array) -> Any:
     """Step a batch of envs (vmapped over the leading axis) with the chosen actions."""
     return jax.vmap(env.step)(env_state, actions)
+
+
+# Per-episode sums kept by training and evaluation: eqs. (1)-(3) and the catastrophe reward.
+EPISODE_SUMS = ("reward", "total_progress", "pure_progress", "catastrophe")
+
+
+def add_step(acc: Any, metrics: dict, weight: Array) -> Any:
+    """Add one step's reward metrics (``EPISODE_SUMS``) and length, times ``weight``, to ``acc``.
+
+    Args:
+      acc: a flax dataclass or NamedTuple with fields ``EPISODE_SUMS`` and
+        ``length`` (other fields are left as they are), arrays [N].
+      metrics: the env step's ``state.metrics``.
+      weight: [N] float, 0 where this step does not count (a reset step, or an
+        episode that is already over).
+
+    Returns:
+      ``acc`` with the sums updated.
+    """
+    fields = {k: getattr(acc, k) + weight * metrics[k] for k in EPISODE_SUMS}
+    fields["length"] = acc.length + weight
+    return acc.replace(**fields) if hasattr(acc, "replace") else acc._replace(**fields)

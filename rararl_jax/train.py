@@ -61,7 +61,7 @@ class Counters:
 class EpisodeStats:
     """Running sums of the current episode, per env [N]."""
 
-    ret: Array
+    reward: Array
     total_progress: Array
     pure_progress: Array
     catastrophe: Array
@@ -309,17 +309,10 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
         # --- episode statistics -------------------------------------------
         met = next_state.metrics
         acted = (actors != schedule.NO_ACTOR).astype(jnp.float32)
-        ep = state.episode
-        ep = EpisodeStats(
-            ret=ep.ret + acted * met["reward"],
-            total_progress=ep.total_progress + acted * met["total_progress"],
-            pure_progress=ep.pure_progress + acted * met["pure_progress"],
-            catastrophe=ep.catastrophe + acted * met["catastrophe"],
-            length=ep.length + acted,
-        )
+        ep = rollout.add_step(state.episode, met, acted)
         ended = next_state.done.astype(jnp.float32)
         ended_sum = lambda x: jnp.sum(x * ended)  # noqa: E731
-        ep_out = (ended_sum(ep.ret), ended_sum(ep.total_progress), ended_sum(ep.pure_progress),
+        ep_out = (ended_sum(ep.reward), ended_sum(ep.total_progress), ended_sum(ep.pure_progress),
                   ended_sum(ep.catastrophe), ended_sum(ep.length))
         keep = 1.0 - ended
         ep = jax.tree.map(lambda x: x * keep, ep)
