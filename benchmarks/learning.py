@@ -123,10 +123,10 @@ def main() -> int:
                      f"catastrophe {final['catastrophe']:.2f} per episode: "
                      f"criterion (>= 80% and >= -0.25) **{'met' if ok else 'not met'}**.")
     else:
-        losses = [r["protagonist_loss"] for r in metrics if r.get("protagonist_loss") is not None]
-        third = max(1, len(losses) // 3)
-        lines.append(f"TD loss: mean of the first third of chunks {np.mean(losses[:third]):.4f}, "
-                     f"last third {np.mean(losses[-third:]):.4f}. Final return vs random: "
+        pts = [(r["step"], r["protagonist_loss"]) for r in metrics if r.get("protagonist_loss") is not None]
+        peak = max(pts, key=lambda p: p[1])
+        lines.append(f"TD loss per chunk: {', '.join(f'{v:.3f}' for _, v in pts)} (peak {peak[1]:.3f} at "
+                     f"step {peak[0]:,}, last {pts[-1][1]:.3f}). Final return vs random: "
                      f"{final['reward']:.1f} vs {rnd['reward']:.1f} per episode.")
     lines.append("")
     lines.append("Evaluation curve (no perturbation), per snapshot:")
