@@ -116,9 +116,11 @@ def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
         for j in range(4):
             if i != j:
                 assert np.abs(kernel[i] - other[j]).max() > 100 * lr
-    rows_two = read_metrics(tmp_path / "two")
-    assert [r["seed"] for r in rows_two] == [r["seed"] for r in rows]
-    assert [r["protagonist_updates"] for r in rows_two] == [r["protagonist_updates"] for r in rows]
+    # Every metric the run reports (returns, progress, catastrophes, TD losses, Q means,
+    # counters) is exactly equal between the sharded and the unsharded run.
+    drop = ("wall_seconds", "steps_per_s")
+    strip = lambda rs: [{k: v for k, v in r.items() if k not in drop} for r in rs]  # noqa: E731
+    assert strip(read_metrics(tmp_path / "two")) == strip(rows)
 
 
 def _cli(args, cwd=ROOT):
