@@ -29,10 +29,9 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from rararl_jax import evaluate as ev
-from rararl_jax import report
+from rararl_jax import figures, report
 from rararl_jax.config import load_config
 from rararl_jax.env import scripted_driver
 from rararl_jax.runner import read_metrics, run
@@ -86,7 +85,6 @@ def main() -> int:
     rows = ev.evaluate_run(out, None)
     report.save_rows(rows, out / "eval_curve.jsonl")
     none = sorted((r for r in rows if r["condition"] == "none"), key=lambda r: r["step"])
-    ref_name = "scripted driver" if args.mode == "cpu" else "uniformly random policy"
     ref = _reference(config, scripted_driver if args.mode == "cpu" else None)
     rnd = _reference(config, None)
     best = max(none, key=lambda r: r["total_progress"])
@@ -137,7 +135,7 @@ def main() -> int:
         lines.append(f"| {r['step']:,} | {r['total_progress']:.1f} | {r['catastrophe']:.2f} |")
     doc = Path(args.doc or f"docs/learning_{args.mode}.md")
     fig = doc.parent / "img" / f"learning_{args.mode}_{config.name}.png"
-    report.plot_training_curves(metrics, fig)
+    figures.plot_training_curves(metrics, fig)
     lines += ["", f"![training curve](img/{fig.name})", ""]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(lines))

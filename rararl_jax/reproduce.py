@@ -29,7 +29,7 @@ import numpy as np
 
 from rararl_jax import checkpoint as ckpt
 from rararl_jax import evaluate as ev
-from rararl_jax import report
+from rararl_jax import figures, report
 from rararl_jax.config import CONFIG_NAMES, SCALE_NAMES, ConfigError, load_config
 from rararl_jax.runner import enable_compilation_cache, run
 
@@ -75,7 +75,7 @@ def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
         rows.append((np.asarray(frames)[:, 0], np.asarray(actors)[:, 0]))
     frames_top, frames_bottom = rows[0][0], rows[1][0]
     titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
-    return report.save_filmstrip_figure(frames_top, frames_bottom, path,
+    return figures.save_filmstrip_figure(frames_top, frames_bottom, path,
                                         panel_titles=(titles[0], titles[1]))
 
 
@@ -87,19 +87,19 @@ def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int
     report.save_rows(rows, out / "curves.jsonl")
     report.write_table1(rows, out, scale=scale, seeds=seeds,
                         note=f"adversary: final {ADV_SOURCE} adversary (seed 0). {note}".strip())
-    figures = {}
-    for path in report.plot_all_curves(rows, out, xi=xi):
-        figures[Path(path).stem] = str(path)
+    figs = {}
+    for path in figures.plot_all_curves(rows, out, xi=xi):
+        figs[Path(path).stem] = str(path)
     td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
-    td = report.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
+    td = figures.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
     if td:
-        figures["td_credit"] = str(td)
-    figures["filmstrip"] = filmstrip(out, runs / "bsdqn", adversary, out / "filmstrip.png",
+        figs["td_credit"] = str(td)
+    figs["filmstrip"] = filmstrip(out, runs / "bsdqn", adversary, out / "filmstrip.png",
                                      perturb_every=perturb_every)
     table = report.table1(rows)
     claims = report.summarize_claims(table)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
-    return Path(report.write_index(out, table=table, claims=claims, figures=figures, meta=meta))
+    return Path(report.write_index(out, table=table, claims=claims, figures=figs, meta=meta))
 
 
 def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),

@@ -321,9 +321,9 @@ def run(
                 break
     checkpointer.close()
     if plot and not interrupted:
-        from rararl_jax import report
+        from rararl_jax import figures
 
-        report.plot_training_curves(read_metrics(out), out / "training.png", xi=config.schedule.xi
+        figures.plot_training_curves(read_metrics(out), out / "training.png", xi=config.schedule.xi
                                     if config.perturbs else None)
     return RunResult(out, state, all_rows, compile_s, interrupted, chunk)
 

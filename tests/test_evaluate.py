@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from rararl_jax import evaluate as ev
-from rararl_jax import report
 from rararl_jax.config import CONFIG_NAMES
 from rararl_jax.env import make_env, scripted_driver, wall_seeker
 

@@ -11,7 +11,6 @@ evaluates, instead of training all six configs again.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path

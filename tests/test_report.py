@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rararl_jax import report
+from rararl_jax import figures, report
 
 STEPS = (1000, 2000, 3000)
 SEEDS = (0, 1)
@@ -165,22 +165,22 @@ def test_table1_markdown_bold_per_column_and_missing():
 
 def test_learning_curves_png(tmp_path):
     rows = make_rows()
-    p = report.plot_learning_curves(rows, "adversarial", tmp_path / "c.png", xi=1500, title="t")
+    p = figures.plot_learning_curves(rows, "adversarial", tmp_path / "c.png", xi=1500, title="t")
     w, h = _png_size(p)
     assert 1200 <= w <= 1600 and 350 <= h <= 500
-    paths = report.plot_all_curves(rows, tmp_path / "all", xi=1500)
+    paths = figures.plot_all_curves(rows, tmp_path / "all", xi=1500)
     assert [os.path.basename(q) for q in paths] == [
         "curves_none.png", "curves_random.png", "curves_adversarial.png"]
     for q in paths:
         w, h = _png_size(q)
         assert 1200 <= w <= 1600 and 350 <= h <= 500
     with pytest.raises(ValueError, match="condition"):
-        report.plot_learning_curves(rows, "bogus", tmp_path / "x.png", xi=None)
+        figures.plot_learning_curves(rows, "bogus", tmp_path / "x.png", xi=None)
 
 
 def test_learning_curves_single_seed(tmp_path):
     rows = [r for r in make_rows() if r["seed"] == 0]
-    p = report.plot_learning_curves(rows, "none", tmp_path / "one.png", xi=None)
+    p = figures.plot_learning_curves(rows, "none", tmp_path / "one.png", xi=None)
     assert _png_size(p)[0] > 1000
 
 
@@ -196,16 +196,16 @@ def test_curve_band_uses_episode_std_for_single_seed():
 
 
 def test_plot_td_credit(tmp_path):
-    assert report.plot_td_credit(make_rows(), tmp_path / "td.png") is None
+    assert figures.plot_td_credit(make_rows(), tmp_path / "td.png") is None
     assert not (tmp_path / "td.png").exists()
-    p = report.plot_td_credit(make_rows(with_td=True), tmp_path / "td.png", xi=1500)
+    p = figures.plot_td_credit(make_rows(with_td=True), tmp_path / "td.png", xi=1500)
     w, h = _png_size(p)
     assert 1000 <= w <= 1400 and 350 <= h <= 500
 
 
 def test_panel_indices():
-    np.testing.assert_array_equal(report._panel_indices(5, 8), np.arange(5))
-    idx = report._panel_indices(50, 8)
+    np.testing.assert_array_equal(figures._panel_indices(5, 8), np.arange(5))
+    idx = figures._panel_indices(50, 8)
     assert len(idx) == 8 and idx[0] == 0 and idx[-1] == 49
     assert np.all(np.diff(idx) > 0)
 
@@ -215,13 +215,13 @@ def test_filmstrip(tmp_path):
     top = rng.integers(0, 256, (40, 84, 84, 3), dtype=np.uint8)
     bot = rng.random((6, 84, 84, 3)).astype(np.float32)
     titles = ([f"t={i}" + (" A" if i % 10 == 0 else "") for i in range(40)], None)
-    p = report.save_filmstrip_figure(top, bot, tmp_path / "film.png", panel_titles=titles)
+    p = figures.save_filmstrip_figure(top, bot, tmp_path / "film.png", panel_titles=titles)
     w, h = _png_size(p)
     assert 1000 <= w <= 1600 and 250 <= h <= 500
     with pytest.raises(ValueError, match="T, H, W, 3"):
-        report.save_filmstrip_figure(top[..., 0], bot, tmp_path / "bad.png")
+        figures.save_filmstrip_figure(top[..., 0], bot, tmp_path / "bad.png")
     with pytest.raises(ValueError, match="panel titles"):
-        report.save_filmstrip_figure(top, bot, tmp_path / "bad.png", panel_titles=["a", "b", "c"])
+        figures.save_filmstrip_figure(top, bot, tmp_path / "bad.png", panel_titles=["a", "b", "c"])
 
 
 # --------------------------------------------------------------------------- claims
@@ -281,13 +281,13 @@ def test_claims_unknown_when_configs_missing():
 def test_write_index(tmp_path):
     rows = make_rows(with_td=True)
     out = tmp_path / "report"
-    paths = report.plot_all_curves(rows, out / "figs", xi=1500)
-    td = report.plot_td_credit(rows, out / "figs" / "td.png")
+    paths = figures.plot_all_curves(rows, out / "figs", xi=1500)
+    td = figures.plot_td_credit(rows, out / "figs" / "td.png")
     table = report.table1(rows)
     claims = report.summarize_claims(table)
-    figures = {f"curves {i}": p for i, p in enumerate(paths)}
-    figures["td"] = td
-    idx = report.write_index(out, table=table, claims=claims, figures=figures,
+    figs = {f"curves {i}": p for i, p in enumerate(paths)}
+    figs["td"] = td
+    idx = report.write_index(out, table=table, claims=claims, figures=figs,
                              meta={"scale": "smoke", "seeds": 2, "wall_time_s": 3725.0,
                                    "notes": ["fake data"], "jax": "0.0"})
     text = open(idx, encoding="utf-8").read()

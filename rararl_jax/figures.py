@@ -1,0 +1,368 @@
+"""Figures from evaluation and training rows: the paper's Figs. 3-6 and the appendix.
+
+Figures are drawn on ``matplotlib.figure.Figure`` objects saved through the Agg
+canvas, never through ``pyplot``, so importing this module leaves the user's
+matplotlib backend alone and no global figure state accumulates. Rows are the
+curve rows of :mod:`rararl_jax.report` and the metrics rows of
+:mod:`rararl_jax.runner`.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
+
+from rararl_jax.report import (
+    CONDITION_LABELS,
+    CONDITION_ORDER,
+    METRICS,
+    METRIC_LABELS,
+    _CONFIG_COLORS,
+    _ordered_configs,
+    _seed_values,
+    _curve,
+    _finite,
+)
+
+
+def _fmt_steps(x: float, _pos: Any = None) -> str:
+    ax = abs(x)
+    if ax >= 1e6:
+        return f"{x / 1e6:g}M"
+    if ax >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
+
+
+def _save(fig: Figure, path: str | os.PathLike, dpi: int = 100) -> str:
+    path = os.fspath(path)
+    parent = os.path.dirname(path)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
+
+
+def _plot_band(ax, steps, mean, band, *, label, color, linestyle="-"):
+    ax.plot(steps, mean, label=label, color=color, linestyle=linestyle, lw=1.8,
+            marker="o" if len(steps) <= 12 else None, ms=3.5)
+    ax.fill_between(steps, mean - band, mean + band, color=color, alpha=0.18, lw=0)
+
+
+def _draw_xi(ax, xi: int | None, label: bool) -> None:
+    if xi is not None:
+        ax.axvline(xi, color="blue", lw=1.4, label="ξ (perturbations start)" if label else None)
+
+
+def plot_learning_curves(
+    rows: Iterable[Mapping[str, Any]],
+    condition: str,
+    path: str | os.PathLike,
+    *,
+    xi: int | None,
+    title: str | None = None,
+) -> str:
+    """Learning curves under one test condition, like the paper's Figs. 3-5.
+
+    Three subplots (total progress, pure progress, catastrophe reward per
+    episode) over training steps; one line per config (seed mean) with a band
+    of +-1 std across seeds, or the episode std where a step has one seed.
+    A blue vertical line marks ``xi``, the step perturbations start in training.
+    The PNG is 1400 x 420 px.
+
+    Args:
+      rows: curve rows (see module docstring); only ``condition`` rows are used.
+      condition: ``"none"``, ``"random"`` or ``"adversarial"``.
+      path: output PNG.
+      xi: training step of the first perturbation, or None for no line.
+      title: figure title; defaults to the condition name.
+
+    Returns:
+      The path written.
+
+    Raises:
+      ValueError: if no row has this condition.
+    """
+    rows = [r for r in rows if r["condition"] == condition]
+    if not rows:
+        raise ValueError(f"no rows with condition {condition!r}")
+    fig = Figure(figsize=(14, 4.2))
+    axes = fig.subplots(1, 3)
+    configs = _ordered_configs(r["config"] for r in rows)
+    for j, (ax, metric) in enumerate(zip(axes, METRICS)):
+        grouped = _seed_values(rows, metric)
+        for k, cfg in enumerate(configs):
+            if cfg not in grouped:
+                continue
+            steps, mean, band, _ = _curve(grouped[cfg])
+            color = _CONFIG_COLORS.get(cfg, f"C{k % 10}")
+            _plot_band(ax, steps, mean, band, label=cfg, color=color)
+        _draw_xi(ax, xi, label=(j == 0))
+        ax.set_title(METRIC_LABELS[metric], fontsize=11)
+        ax.set_xlabel("training steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(_fmt_steps))
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0].get_legend_handles_labels()
+    for ax in axes[1:]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
+    fig.suptitle(title or f"Testing under: {CONDITION_LABELS.get(condition, condition)}", fontsize=12)
+    fig.subplots_adjust(left=0.05, right=0.99, top=0.86, bottom=0.21, wspace=0.22)
+    return _save(fig, path)
+
+
+def plot_all_curves(
+    rows: Iterable[Mapping[str, Any]], out_dir: str | os.PathLike, *, xi: int | None
+) -> list[str]:
+    """Write ``curves_{none,random,adversarial}.png`` in ``out_dir``.
+
+    Args:
+      rows: curve rows (see module docstring).
+      out_dir: output folder, created if needed.
+      xi: training step of the first perturbation (blue line), or None.
+
+    Returns:
+      The paths written, in CONDITION_ORDER; conditions without rows are skipped.
+    """
+    rows = list(rows)
+    present = {r["condition"] for r in rows}
+    paths = []
+    for cond in CONDITION_ORDER:
+        if cond in present:
+            p = os.path.join(os.fspath(out_dir), f"curves_{cond}.png")
+            paths.append(plot_learning_curves(rows, cond, p, xi=xi))
+    return paths
+
+
+def plot_td_credit(
+    rows: Iterable[Mapping[str, Any]],
+    path: str | os.PathLike,
+    *,
+    condition: str | None = None,
+    xi: int | None = None,
+) -> str | None:
+    """Cumulative temporal value differences TD_P and TD_A over training (appendix).
+
+    TD_P / TD_A (eqs. vdiff_pro / vdiff_adv) are the per-episode sums of
+    ``V(s_{i+1}) - V(s_i)`` over protagonist / adversary steps. Two subplots,
+    one line per config that has ``td_p``/``td_a`` rows (seed mean, band as in
+    ``plot_learning_curves``).
+
+    Args:
+      rows: curve rows; only rows with finite ``td_p`` or ``td_a`` are used.
+      path: output PNG (1200 x 420 px).
+      condition: test condition to plot; default ``"adversarial"`` if it has
+        TD rows, else the first condition in CONDITION_ORDER that has them.
+      xi: optional training step for a blue vertical line.
+
+    Returns:
+      The path written, or None (nothing written) if no row has TD values.
+    """
+    td_rows = [r for r in rows if _finite(r.get("td_p")) or _finite(r.get("td_a"))]
+    if condition is None:
+        conds = {r["condition"] for r in td_rows}
+        order = ["adversarial"] + [c for c in CONDITION_ORDER if c != "adversarial"]
+        condition = next((c for c in order if c in conds), sorted(conds)[0] if conds else None)
+    td_rows = [r for r in td_rows if r["condition"] == condition]
+    if not td_rows:
+        return None
+    fig = Figure(figsize=(12, 4.2))
+    axes = fig.subplots(1, 2)
+    configs = _ordered_configs(r["config"] for r in td_rows)
+    for j, (ax, key, name) in enumerate(
+        zip(axes, ("td_p", "td_a"), ("TD_P (protagonist)", "TD_A (adversary)"))
+    ):
+        grouped = _seed_values(td_rows, key)
+        for k, cfg in enumerate(configs):
+            if cfg in grouped:
+                steps, mean, band, _ = _curve(grouped[cfg])
+                _plot_band(ax, steps, mean, band, label=cfg,
+                           color=_CONFIG_COLORS.get(cfg, f"C{k % 10}"))
+        ax.axhline(0.0, color="black", lw=0.8, alpha=0.6)
+        _draw_xi(ax, xi, label=(j == 0))
+        ax.set_title(f"{name} per episode", fontsize=11)
+        ax.set_xlabel("training steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(_fmt_steps))
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=9)
+    fig.suptitle(
+        "Cumulative temporal value difference, testing under: "
+        f"{CONDITION_LABELS.get(condition, condition)}", fontsize=12)
+    fig.subplots_adjust(left=0.06, right=0.99, top=0.86, bottom=0.13, wspace=0.2)
+    return _save(fig, path)
+
+
+def _panel_indices(t: int, max_panels: int) -> np.ndarray:
+    """Up to ``max_panels`` evenly spaced frame indices in ``[0, t)``, first and last included."""
+    if t <= max_panels:
+        return np.arange(t)
+    return np.unique(np.round(np.linspace(0, t - 1, max_panels)).astype(np.int64))
+
+
+def _as_frames(frames: Any, name: str) -> np.ndarray:
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.shape[0] == 0:
+        raise ValueError(f"{name} must have shape [T, H, W, 3] with T >= 1, got {frames.shape}")
+    if frames.dtype != np.uint8:
+        if np.issubdtype(frames.dtype, np.floating):
+            frames = np.clip(np.round(frames * 255.0), 0, 255).astype(np.uint8)
+        else:
+            frames = np.clip(frames, 0, 255).astype(np.uint8)
+    return frames
+
+
+def _row_titles(titles: Sequence[str] | None, t: int, idx: np.ndarray) -> list[str]:
+    if titles is None:
+        return [""] * len(idx)
+    titles = list(titles)
+    if len(titles) == t:
+        return [str(titles[i]) for i in idx]
+    if len(titles) == len(idx):
+        return [str(s) for s in titles]
+    raise ValueError(
+        f"panel titles must have one entry per frame ({t}) or per panel ({len(idx)}), got {len(titles)}"
+    )
+
+
+def save_filmstrip_figure(
+    top_frames: Any,
+    bottom_frames: Any,
+    path: str | os.PathLike,
+    *,
+    top_label: str = "trained adversary",
+    bottom_label: str = "random perturbation",
+    panel_titles: Any = None,
+    max_panels: int = 8,
+) -> str:
+    """Two rows of rollout frames, like the paper's Fig. 6.
+
+    Each row shows up to ``max_panels`` evenly spaced frames of its rollout
+    (first and last included), labelled on the left.
+
+    Args:
+      top_frames: RGB frames ``[T1, H, W, 3]``, uint8 (floats in [0, 1] are
+        scaled to uint8).
+      bottom_frames: RGB frames ``[T2, H, W', 3]``, same conventions.
+      path: output PNG.
+      top_label: label of the top row.
+      bottom_label: label of the bottom row.
+      panel_titles: None; or a sequence of strings used for both rows; or a
+        pair ``(top_titles, bottom_titles)`` (either may be None). Each
+        sequence has one entry per frame (subsampled with the frames) or one
+        per shown panel, e.g. ``"t=40 A"`` where the adversary acted.
+      max_panels: most panels per row.
+
+    Returns:
+      The path written.
+    """
+    top = _as_frames(top_frames, "top_frames")
+    bot = _as_frames(bottom_frames, "bottom_frames")
+    idx_top = _panel_indices(top.shape[0], max_panels)
+    idx_bot = _panel_indices(bot.shape[0], max_panels)
+    if panel_titles is None:
+        t_titles, b_titles = None, None
+    elif len(panel_titles) == 2 and not isinstance(panel_titles[0], str) and (
+        panel_titles[0] is None or isinstance(panel_titles[0], (list, tuple, np.ndarray))
+    ):
+        t_titles, b_titles = panel_titles
+    else:
+        t_titles = b_titles = panel_titles
+    titles = (
+        _row_titles(t_titles, top.shape[0], idx_top),
+        _row_titles(b_titles, bot.shape[0], idx_bot),
+    )
+    ncols = max(len(idx_top), len(idx_bot))
+    aspect = max(top.shape[1] / top.shape[2], bot.shape[1] / bot.shape[2])
+    panel_w = 1.7
+    has_titles = any(any(t) for t in titles)
+    fig = Figure(figsize=(0.5 + panel_w * ncols, 2 * (panel_w * aspect + (0.3 if has_titles else 0.1)) + 0.1))
+    axes = np.atleast_2d(fig.subplots(2, ncols, squeeze=False))
+    for r, (frames, idx, label, ttl) in enumerate(
+        ((top, idx_top, top_label, titles[0]), (bot, idx_bot, bottom_label, titles[1]))
+    ):
+        for c in range(ncols):
+            ax = axes[r, c]
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c >= len(idx):
+                ax.set_axis_off()
+                continue
+            ax.imshow(frames[idx[c]], interpolation="nearest")
+            if ttl[c]:
+                ax.set_title(ttl[c], fontsize=9)
+            if c == 0:
+                ax.set_ylabel(label, fontsize=10)
+    fig.subplots_adjust(left=0.5 / (0.5 + panel_w * ncols) + 0.005, right=0.995,
+                        top=0.93 if has_titles else 0.98, bottom=0.02,
+                        wspace=0.04, hspace=0.18 if has_titles else 0.05)
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- claims
+
+
+
+
+_TRAINING_PANELS = (
+    ("episode_return", "training return per episode (eq. 1)"),
+    ("total_progress", "total progress per episode (eq. 2)"),
+    ("catastrophe", "catastrophe reward per episode"),
+    ("protagonist_loss", "protagonist TD loss"),
+)
+
+
+def plot_training_curves(
+    metrics_rows: Iterable[Mapping[str, Any]], path: str | os.PathLike, *, xi: int | None = None
+) -> str:
+    """The learning curve of one training run, from its ``metrics.jsonl`` rows.
+
+    Four subplots over env steps (training-time episode return, total
+    progress, catastrophe reward per episode and the protagonist's TD loss),
+    one line per seed with the seed mean in black, and a blue line at ``xi``.
+
+    Args:
+      metrics_rows: rows written by :mod:`rararl_jax.runner` (keys ``seed``,
+        ``step`` and the panel metrics).
+      path: output PNG.
+      xi: step perturbations start, or None.
+
+    Returns:
+      The path written.
+    """
+    rows = list(metrics_rows)
+    seeds = sorted({r["seed"] for r in rows})
+    fig = Figure(figsize=(14, 3.6))
+    axes = fig.subplots(1, len(_TRAINING_PANELS))
+    for ax, (key, label) in zip(axes, _TRAINING_PANELS):
+        per_seed = []
+        for k, seed in enumerate(seeds):
+            pts = sorted((r["step"], r.get(key)) for r in rows if r["seed"] == seed)
+            steps = np.array([p[0] for p in pts], float)
+            vals = np.array([np.nan if p[1] is None else p[1] for p in pts], float)
+            per_seed.append((steps, vals))
+            ax.plot(steps, vals, color=f"C{k % 10}", lw=1.0, alpha=0.55 if len(seeds) > 1 else 1.0,
+                    label=f"seed {seed}" if len(seeds) <= 8 else None)
+        if len(seeds) > 1 and per_seed and all(len(s[0]) == len(per_seed[0][0]) for s in per_seed):
+            stacked = np.stack([v for _, v in per_seed])
+            finite = np.isfinite(stacked)
+            mean = np.where(finite.any(0), np.where(finite, stacked, 0).sum(0)
+                            / np.maximum(finite.sum(0), 1), np.nan)
+            ax.plot(per_seed[0][0], mean, color="black", lw=2.0, label="mean")
+        _draw_xi(ax, xi, label=False)
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("env steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(_fmt_steps))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, frameon=False)
+    name = rows[0].get("config", "") if rows else ""
+    fig.suptitle(f"training: {name}", fontsize=11)
+    fig.subplots_adjust(left=0.05, right=0.99, top=0.84, bottom=0.17, wspace=0.25)
+    return _save(fig, path)
