@@ -41,7 +41,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # torch_reference besi
 
 import rararl_jax  # noqa: F401,E402  (sets XLA flags before JAX initialises)
 import jax  # noqa: E402
-import numpy as np  # noqa: E402
 
 from rararl_jax.config import load_config  # noqa: E402
 from rararl_jax.train import build_env, make_train  # noqa: E402

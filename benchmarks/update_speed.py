@@ -23,7 +23,6 @@ import time
 import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from rararl_jax.agent import (
     EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, update,

@@ -33,7 +33,6 @@ the first frame). Transitions are drawn uniformly, with replacement.
 
 from __future__ import annotations
 
-import math
 from typing import Callable, NamedTuple, Sequence
 
 import flax
