@@ -60,7 +60,7 @@ def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
     return walls
 
 
-def filmstrip(out: Path, protagonist_run: Path, adversary: tuple, path: Path,
+def filmstrip(protagonist_run: Path, adversary: tuple, path: Path,
               steps: int = 120, perturb_every: int | None = None) -> str:
     """Fig. 6: one protagonist, top row with the trained adversary, bottom with random perturbation."""
     config, _, snaps = ev.load_run(protagonist_run)
@@ -94,8 +94,8 @@ def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int
     td = figures.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
     if td:
         figs["td_credit"] = str(td)
-    figs["filmstrip"] = filmstrip(out, runs / "bsdqn", adversary, out / "filmstrip.png",
-                                     perturb_every=perturb_every)
+    figs["filmstrip"] = filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png",
+                                  perturb_every=perturb_every)
     table = report.table1(rows)
     claims = report.summarize_claims(table)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))

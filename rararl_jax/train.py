@@ -197,20 +197,24 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
     updates_per_iter = max(1, n_envs // cfg.train.train_every)
     update_period = max(1, cfg.train.train_every // n_envs)
 
-    def init(key: Array, hparams: HParams | None = None) -> TrainState:
-        k_env, k_p, k_a, k_heads, k_run = jax.random.split(key, 5)
-        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n_envs))
-        sample_obs = env_state.obs[:1]
-        prot = dqn.init_agent(k_p, net_p, sample_obs, opt_p)
-        adv = dqn.init_agent(k_a, net_a, sample_obs, opt_a)
-        kh_p, kh_a = jax.random.split(k_heads)
-        heads = jnp.stack(
+    def _draw_heads(key: Array) -> Array:
+        """Each env's acting head for a new episode: [N, 2] int32 (protagonist, adversary)."""
+        kh_p, kh_a = jax.random.split(key)
+        return jnp.stack(
             [
                 ensemble.draw_heads(kh_p, n_envs, cfg.protagonist.num_heads),
                 ensemble.draw_heads(kh_a, n_envs, cfg.adversary.num_heads),
             ],
             axis=1,
         )
+
+    def init(key: Array, hparams: HParams | None = None) -> TrainState:
+        k_env, k_p, k_a, k_heads, k_run = jax.random.split(key, 5)
+        env_state = jax.vmap(env.reset)(jax.random.split(k_env, n_envs))
+        sample_obs = env_state.obs[:1]
+        prot = dqn.init_agent(k_p, net_p, sample_obs, opt_p)
+        adv = dqn.init_agent(k_a, net_a, sample_obs, opt_a)
+        heads = _draw_heads(k_heads)
         zeros_n = jnp.zeros((n_envs,), jnp.float32)
         zero = jnp.zeros((), jnp.int32)
         return TrainState(
@@ -296,15 +300,7 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
 
         # New episodes draw new acting heads (per env, per agent).
         first = next_state.info["first"] > 0
-        kh_p, kh_a = jax.random.split(k_heads)
-        fresh = jnp.stack(
-            [
-                ensemble.draw_heads(kh_p, n_envs, cfg.protagonist.num_heads),
-                ensemble.draw_heads(kh_a, n_envs, cfg.adversary.num_heads),
-            ],
-            axis=1,
-        )
-        heads = jnp.where(first[:, None], fresh, state.heads)
+        heads = jnp.where(first[:, None], _draw_heads(k_heads), state.heads)
 
         # --- episode statistics -------------------------------------------
         met = next_state.metrics
@@ -335,9 +331,9 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
             adv, loss_a, q_a = state.adversary, jnp.float32(jnp.nan), jnp.float32(jnp.nan)
         period = cfg.train.target_period
         sync = (steps_after // period) > (c.env_steps // period)
-        prot = jax.tree.map(lambda s, k: jnp.where(sync, s, k), dqn.sync_target(prot), prot)
+        prot = dqn.maybe_sync_target(prot, sync)
         if learn_adv:
-            adv = jax.tree.map(lambda s, k: jnp.where(sync, s, k), dqn.sync_target(adv), adv)
+            adv = dqn.maybe_sync_target(adv, sync)
 
         count = lambda who: c_step(actors, who)  # noqa: E731
         counters = Counters(
