@@ -29,9 +29,6 @@ def test_random_policy_has_catastrophes():
     assert ((m["catastrophe"] < 0).sum(1) > 0).all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "open: at period 11 (10 driver steps + 1 perturbation, as in evaluate.py) the wall seeker "
-    "moves the scripted driver ~1 m and causes no catastrophes; see docs/env.md"))
 def test_wall_seeker_crashes_driver_more_than_random_perturbation():
     """One perturbation step after every 10 driver steps (period 11), 32 episodes of 1000 steps."""
     env = make_env("michigan", obs_type="state", max_steps=1000)

@@ -39,9 +39,6 @@ def test_scripted_driver_has_no_catastrophe_unperturbed(env):
     assert res["pure_progress"] >= res["total_progress"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "open (see docs/env.md, 'the adversary premise'): with one perturbation after every 10 "
-    "driver steps the wall seeker moves the scripted driver ~1 m and causes no catastrophes"))
 def test_wall_seeker_as_adversary_is_worse_than_random(env):
     rand = _run(env, ev.random_actor())
     seek = _run(env, ev.scripted_actor(wall_seeker, env))

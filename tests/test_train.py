@@ -116,11 +116,21 @@ def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
         for j in range(4):
             if i != j:
                 assert np.abs(kernel[i] - other[j]).max() > 100 * lr
-    # Every metric the run reports (returns, progress, catastrophes, TD losses, Q means,
-    # counters) is exactly equal between the sharded and the unsharded run.
+    # The trajectories are the same: every env-side metric (returns, progress, catastrophes,
+    # damage, step reward) and counter is exactly equal between the sharded and the
+    # unsharded run; the network-side TD losses and Q means agree to float32 rounding.
     drop = ("wall_seconds", "steps_per_s")
     strip = lambda rs: [{k: v for k, v in r.items() if k not in drop} for r in rs]  # noqa: E731
-    assert strip(read_metrics(tmp_path / "two")) == strip(rows)
+    two = strip(read_metrics(tmp_path / "two"))
+
+    def same(k, a, b):
+        if k.endswith(("_loss", "_q")) and a is not None and b is not None:
+            return abs(a - b) <= 1e-5 * max(abs(a), abs(b), 1e-3)
+        return a == b
+
+    diffs = [(i, k, a[k], b.get(k)) for i, (a, b) in enumerate(zip(strip(rows), two)) for k in a
+             if not same(k, a[k], b.get(k))]
+    assert len(two) == len(rows) and not diffs, diffs[:10]
 
 
 def _cli(args, cwd=ROOT):

@@ -67,7 +67,7 @@ class EnvParams:
     drag: float = 0.0005
     steer_rate: float = 4.0
     yaw_tau: float = 0.0
-    lat_accel_max: float = 25.0
+    lat_accel_max: float = 3.0
     min_turn_radius: float = 6.0
     car_half_width: float = 1.0
     wall_speed_factor: float = 0.6

@@ -23,17 +23,21 @@ def _action(steer_col, throttle_row):
     return (3 * throttle_row + steer_col).astype(jnp.int32)
 
 
-def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.7, brake_frac: float = 0.5,
-                    lookahead_time: float = 1.5):
-    """Pure-pursuit driver on the centreline with curvature-based speed control.
+def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.95, brake_frac: float = 0.5,
+                    preview_time: float = 0.3, settle_time: float = 0.5):
+    """Centreline-tracking driver with curvature-based speed control.
 
-    Steering: aims at the centreline point ``max(12 m, lookahead_time * v)`` ahead; the
-    pure-pursuit curvature ``2 y / d^2`` is turned into a steering target and the
-    steer action whose predicted next yaw rate (rate-limited steering, ``yaw_tau``
-    lag) is closest to ``v`` times that curvature is chosen.
+    Steering (sliding-surface control): ``sigma = p + preview_time * v * sin(angle)``
+    is the lateral offset predicted ``preview_time`` seconds ahead. Of the three
+    steer targets (left, straight, right) it picks the one whose predicted next
+    ``sigma`` (rate-limited steering, ``yaw_tau`` lag, the road's curvature) is
+    closest to ``sigma * exp(-dt / settle_time)``, i.e. it steers ``sigma`` to 0
+    with time constant ``settle_time``.
     Speed: the target is the lowest of ``sqrt(lat_accel_frac * a_lat_max / |k|)``
     over the next 150 m, relaxed by the braking distance; it drives as fast as
-    that allows, up to ``max_speed``.
+    that allows, up to ``max_speed``. With the default 0.95 it takes grip-limited
+    turns at 95% of the grip, as fast as it safely can on its own; the 5% left
+    over is what a perturbation that keeps pushing the car wide exploits.
 
     Args:
       key: unused (the driver is deterministic); kept for the common signature.
@@ -41,7 +45,8 @@ def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.7, brake_frac
       env: the DrivingEnv.
       lat_accel_frac: fraction of the grip limit used in turns.
       brake_frac: fraction of the braking deceleration assumed for planning.
-      lookahead_time: pure-pursuit look-ahead in seconds of travel.
+      preview_time: seconds of travel over which the offset is predicted.
+      settle_time: time constant (s) with which the predicted offset is steered to 0.
 
     Returns:
       int32 action in [0, 9).
@@ -49,14 +54,13 @@ def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.7, brake_frac
     del key
     p, t, car = env.params, env.track, env_state.car
     v = car.speed
-    look = jnp.maximum(12.0, lookahead_time * v)
-    target, _ = track_lib.point_at(t, car.s + look, 0.0)
-    d = target - car.xy
-    y_local = -jnp.sin(car.heading) * d[0] + jnp.cos(car.heading) * d[1]
-    kappa = 2.0 * y_local / jnp.maximum(jnp.sum(d * d), 1.0)
+    v_lat = v * jnp.sin(env_state.angle)
+    sigma = env_state.offset + preview_time * v_lat
     nxt = car_lib.next_steer(p, car.steer, jnp.array([1.0, 0.0, -1.0]))
     yaw_next = car_lib.next_yaw_rate(p, car.yaw_rate, nxt, v, v)
-    steer_col = jnp.argmin(jnp.abs(yaw_next - v * kappa))
+    dangle = yaw_next - v * track_lib.curvature_at(t, car.s)
+    sigma_next = sigma + p.dt * (v_lat + preview_time * v * jnp.cos(env_state.angle) * dangle)
+    steer_col = jnp.argmin(jnp.abs(sigma_next - sigma * jnp.exp(-p.dt / settle_time)))
 
     k_ahead = jnp.abs(track_lib.curvature_at(t, car.s + _SPEED_LOOKAHEAD))
     v_safe = jnp.sqrt(lat_accel_frac * p.lat_accel_max / jnp.maximum(k_ahead, 1e-6))
