@@ -94,7 +94,8 @@ def main() -> int:
     lines = [f"# Learning check: `{config.name}` at `{args.mode}` scale", ""]
     lines.append(f"Run {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC on {_machine()}.")
     lines.append(f"Command: `python benchmarks/learning.py --mode {args.mode} --config {args.config}"
-                 + (f" --steps {args.steps}" if args.steps else "") + "`.")
+                 + (f" --steps {args.steps}" if args.steps else "")
+                 + "".join(f" --set {o}" for o in args.overrides) + "`.")
     lines.append(f"Training: {config.train.total_steps:,} env steps ({config.env.num_envs} envs, "
                  f"{config.env.obs_type} observations) in {train_s:.0f} s wall "
                  f"(compile {result.compile_seconds:.0f} s).")

@@ -3,7 +3,8 @@
 * ``none``: the protagonist drives alone;
 * ``random``: one uniformly random action after every ``perturb_every`` (10)
   protagonist actions;
-* ``adversarial``: one action of a trained adversary after every 10.
+* ``adversarial``: one action of a trained adversary after every 10 (or of a
+  scripted one: ``wall_seeker``, which steers toward the nearer wall).
 
 The protagonist acts greedily on the head mean, with its risk term
 (Q - lambda Var) where its config trained with one; a learned adversary acts
@@ -13,7 +14,7 @@ compared on the same episodes). Per episode: total progress (eq. 2), pure
 progress (eq. 3) and catastrophe reward, plus the appendix's cumulative
 temporal value differences TD_P / TD_A when both agents have value functions.
 
-CLI: ``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR]``.
+CLI: ``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | --adversary wall_seeker]``.
 """
 
 from __future__ import annotations
@@ -32,10 +33,12 @@ from rararl_jax import checkpoint as ckpt
 from rararl_jax import rollout, schedule
 from rararl_jax.agent import ensemble
 from rararl_jax.config import Config, load_saved_config
-from rararl_jax.env import NUM_ACTIONS
+from rararl_jax.env import NUM_ACTIONS, scripted
 from rararl_jax.train import build_env, build_network
 
 CONDITIONS = ("none", "random", "adversarial")
+# Scripted adversaries usable wherever a trained one is (``--adversary NAME``).
+SCRIPTED_ADVERSARIES = {"wall_seeker": scripted.wall_seeker}
 EVAL_SEED = 20_190_520  # fixed: every model is evaluated on the same episodes
 
 Array = jax.Array
@@ -82,6 +85,34 @@ def scripted_actor(policy_fn: Callable, env: Any) -> Actor:
         return jax.vmap(lambda k, ps: policy_fn(k, ps, env))(keys, state.pipeline_state)
 
     return Actor(act)
+
+
+def adversary_actor(adversary: Any, env: Any, params: Any = None) -> Actor:
+    """The perturber of the ``adversarial`` condition.
+
+    Args:
+      adversary: ``(adversary_config, adversary_params)`` of a trained adversary,
+        or the name of a scripted one (a key of ``SCRIPTED_ADVERSARIES``).
+      env: the evaluation env (scripted adversaries read its state).
+      params: adversary params to use instead of ``adversary[1]`` (e.g. traced).
+    """
+    if isinstance(adversary, str):
+        return scripted_actor(SCRIPTED_ADVERSARIES[adversary], env)
+    return network_actor(adversary[0], "adversary", adversary[1] if params is None else params)
+
+
+def describe_adversary(adversary: Any, source: str = "") -> str:
+    """Human-readable name of an adversary spec (for tables and reports)."""
+    if isinstance(adversary, str):
+        return f"scripted {adversary}"
+    return f"final {source or adversary[0].name} adversary (seed 0)"
+
+
+def load_adversary(spec: str) -> Any:
+    """A scripted adversary's name as is, else the final trained adversary of run directory ``spec``."""
+    if spec in SCRIPTED_ADVERSARIES:
+        return spec
+    return final_adversary(spec)
 
 
 def random_actor() -> Actor:
@@ -187,7 +218,8 @@ class Evaluator:
     Args:
       config: the protagonist run's config.
       adversary: ``(adversary_config, adversary_params)`` of a trained adversary
-        (one seed), or None (then the ``adversarial`` condition is skipped).
+        (one seed), the name of a scripted one (``SCRIPTED_ADVERSARIES``), or
+        None (then the ``adversarial`` condition is skipped).
       episodes, max_steps: per condition and seed (default: the config's eval section).
       perturb_every: protagonist actions between two perturbation actions
         (default: the config's ``eval.perturb_every``, the paper's 10).
@@ -216,8 +248,7 @@ class Evaluator:
             elif condition == "random":
                 pert = random_actor()
             else:
-                adv_cfg = self.adversary[0]
-                pert = network_actor(adv_cfg, "adversary", adv_params)
+                pert = adversary_actor(self.adversary, env, adv_params)
             return run_episodes(env, prot, pert, key, num_episodes=self.episodes,
                                 max_steps=self.max_steps, perturb_every=self.perturb_every)
 
@@ -230,7 +261,8 @@ class Evaluator:
 
     def evaluate(self, protagonist_params: Any, condition: str) -> list[dict[str, float]]:
         """Evaluate stacked protagonist params [S, ...] under ``condition``; one summary per seed."""
-        adv_params = self.adversary[1] if (condition == "adversarial" and self.adversary) else None
+        trained = condition == "adversarial" and self.adversary is not None and not isinstance(self.adversary, str)
+        adv_params = self.adversary[1] if trained else None
         metrics = self._fn(condition)(protagonist_params, adv_params, jax.random.key(EVAL_SEED))
         metrics = jax.device_get(metrics)
         num_seeds = np.asarray(metrics.length).shape[0]
@@ -260,7 +292,7 @@ def final_adversary(run_dir: str | Path, seed_index: int = 0) -> tuple[Config, A
     return config, _seed_slice(params, seed_index)
 
 
-def evaluate_run(run_dir: str | Path, adversary: tuple[Config, Any] | None = None, *,
+def evaluate_run(run_dir: str | Path, adversary: Any = None, *,
                  all_snapshots: bool = True, perturb_every: int | None = None,
                  log: Callable[[str], None] = print) -> list[dict]:
     """Curve rows (see :mod:`rararl_jax.report`) for every snapshot, seed and condition."""
@@ -298,13 +330,15 @@ def format_table(rows: Sequence[dict]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR]``."""
+    """``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker]``."""
     from rararl_jax.cli import _guard
 
     p = argparse.ArgumentParser(prog="python -m rararl_jax.evaluate",
                                 description="Evaluate a trained protagonist under none/random/adversarial perturbation.")
     p.add_argument("run_dir")
-    p.add_argument("--adversary", default=None, help="run directory whose final adversary attacks")
+    p.add_argument("--adversary", default=None,
+                   help="run directory whose final adversary attacks, or a scripted adversary: "
+                        + ", ".join(SCRIPTED_ADVERSARIES))
     p.add_argument("--all-snapshots", action="store_true", help="evaluate every snapshot, not only the last")
     p.add_argument("--out", default=None, help="JSON output (default RUN_DIR/eval.json)")
     args = p.parse_args(argv)
@@ -313,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from rararl_jax.runner import enable_compilation_cache
 
         enable_compilation_cache()
-        adv = final_adversary(args.adversary) if args.adversary else None
+        adv = load_adversary(args.adversary) if args.adversary else None
         rows = evaluate_run(args.run_dir, adv, all_snapshots=args.all_snapshots)
         out = Path(args.out) if args.out else Path(args.run_dir) / "eval.json"
         out.write_text(json.dumps(rows, indent=1))
@@ -325,9 +359,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 __all__ = [
-    "Actor", "CONDITIONS", "EpisodeMetrics", "Evaluator", "evaluate_run", "final_adversary",
-    "format_table", "load_run", "network_actor", "random_actor", "run_episodes",
-    "scripted_actor", "summarize",
+    "Actor", "CONDITIONS", "EpisodeMetrics", "Evaluator", "SCRIPTED_ADVERSARIES", "adversary_actor",
+    "describe_adversary", "evaluate_run", "final_adversary", "format_table", "load_adversary",
+    "load_run", "network_actor", "random_actor", "run_episodes", "scripted_actor", "summarize",
 ]
 
 if __name__ == "__main__":

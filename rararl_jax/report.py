@@ -342,7 +342,8 @@ def summarize_claims(table: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> li
 
     Comparisons use "best" catastrophe reward (higher is better). Claims (a)-(c)
     hold when strictly more than half of the available comparisons agree; (d)
-    when bsdqnadvriskaverse is at least as good as every other config.
+    when bsdqnadvriskaverse is strictly better than every other config (a tie
+    for the best, e.g. all at 0.00, does not single it out, so it does not hold).
 
       (a) adversarial perturbation is stronger than random: adversarial < random
           for most configs.
@@ -401,10 +402,11 @@ def summarize_claims(table: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> li
         holds, ev = None, "bsdqnadvriskaverse or every other config lacks adversarial results"
     else:
         best_other = max(others, key=others.get)
-        holds = target >= others[best_other]
+        holds = bool(target > others[best_other])
+        tie = " (a tie, not a win)" if target == others[best_other] else ""
         ev = (f"bsdqnadvriskaverse {target:.2f} vs best other {best_other} "
-              f"{others[best_other]:.2f} (" +
-              ", ".join(f"{c} {v:.2f}" for c, v in others.items()) + ")")
+              f"{others[best_other]:.2f}{tie}; all: " +
+              ", ".join(f"{c} {v:.2f}" for c, v in others.items()))
     claims.append({
         "claim": "(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack.",
         "holds": holds,

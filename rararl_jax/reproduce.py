@@ -11,6 +11,12 @@
 3. writes ``table1.md``, ``table1.csv``, ``curves_{none,random,adversarial}.png``,
    ``td_credit.png``, ``filmstrip.png``, ``curves.jsonl`` and an ``index.md``
    that shows them and says claim by claim whether the paper's findings hold.
+
+Optional extra passes over the same trained models, each into its own
+sub-folder with the same files: ``--stress-every K`` (the trained adversary
+acting after every K protagonist actions instead of 10: ``OUT/stress-K/``) and
+``--wall-seeker`` (the scripted wall seeker as the adversary, after every 10:
+``OUT/wall-seeker/``).
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ import os
 import platform
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -60,40 +66,45 @@ def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
     return walls
 
 
-def filmstrip(protagonist_run: Path, adversary: tuple, path: Path,
+def filmstrip(protagonist_run: Path, adversary: Any, path: Path,
               steps: int = 120, perturb_every: int | None = None) -> str:
-    """Fig. 6: one protagonist, top row with the trained adversary, bottom with random perturbation."""
+    """Fig. 6: one protagonist, top row with the adversary, bottom with random perturbation.
+
+    ``adversary``: ``(config, params)`` of a trained adversary or a scripted adversary's name.
+    """
     config, _, snaps = ev.load_run(protagonist_run)
     params = jax.tree.map(lambda x: np.asarray(x)[0], ckpt.load_snapshot(snaps[-1][1])["protagonist"])
     env = ev.build_env(config, max_steps=steps)
     prot = ev.network_actor(config, "protagonist", params)
     rows = []
-    for pert in (ev.network_actor(adversary[0], "adversary", adversary[1]), ev.random_actor()):
+    for pert in (ev.adversary_actor(adversary, env), ev.random_actor()):
         _, (frames, actors) = ev.run_episodes(env, prot, pert, jax.random.key(ev.EVAL_SEED),
                                               num_episodes=1, max_steps=steps, record=True,
                                               perturb_every=perturb_every or config.eval.perturb_every)
         rows.append((np.asarray(frames)[:, 0], np.asarray(actors)[:, 0]))
     frames_top, frames_bottom = rows[0][0], rows[1][0]
     titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
-    return figures.save_filmstrip_figure(frames_top, frames_bottom, path,
+    top = "wall seeker" if isinstance(adversary, str) else "trained adversary"
+    return figures.save_filmstrip_figure(frames_top, frames_bottom, path, top_label=top,
                                         panel_titles=(titles[0], titles[1]))
 
 
 def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int,
-                 runs: Path, adversary: tuple, meta: dict, note: str = "",
+                 runs: Path, adversary: Any, meta: dict, note: str = "",
                  perturb_every: int | None = None) -> Path:
     """Table 1, figures, claims and index.md for evaluated curve rows, into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     report.save_rows(rows, out / "curves.jsonl")
     report.write_table1(rows, out, scale=scale, seeds=seeds,
-                        note=f"adversary: final {ADV_SOURCE} adversary (seed 0). {note}".strip())
+                        note=f"adversary: {ev.describe_adversary(adversary, ADV_SOURCE)}. {note}".strip())
     figs = {}
     for path in figures.plot_all_curves(rows, out, xi=xi):
         figs[Path(path).stem] = str(path)
-    td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
-    td = figures.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
-    if td:
-        figs["td_credit"] = str(td)
+    if not isinstance(adversary, str):  # a scripted adversary has no value function: no TD_A / TD_P
+        td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
+        td = figures.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
+        if td:
+            figs["td_credit"] = str(td)
     figs["filmstrip"] = filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png",
                                   perturb_every=perturb_every)
     table = report.table1(rows)
@@ -103,12 +114,15 @@ def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int
 
 
 def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),
-              stress_every: int | None = None, log: Callable[[str], None] = print) -> Path:
+              stress_every: int | None = None, wall_seeker: bool = False,
+              log: Callable[[str], None] = print) -> Path:
     """Run the whole pipeline; returns the path of ``index.md``.
 
     With ``stress_every`` the same trained models are also evaluated with one
     perturbation after every ``stress_every`` protagonist actions (a denser
-    attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``.
+    attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``; with
+    ``wall_seeker`` also with the scripted wall seeker as the adversary (after
+    every 10 actions) into ``OUT/wall-seeker/``.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -122,17 +136,21 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     xi = load_config(ADV_SOURCE, scale, overrides).schedule.xi
     machine = (f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
                f"on {jax.devices()[0].platform}")
-    passes = [(out, None, "")]
+    passes = [(out, None, adversary, "")]
     if stress_every:
-        passes.append((out / f"stress-{stress_every}", stress_every,
+        passes.append((out / f"stress-{stress_every}", stress_every, adversary,
                        f"STRESS TEST: one perturbation after every {stress_every} protagonist "
                        "actions (the paper uses 10)."))
+    if wall_seeker:
+        passes.append((out / "wall-seeker", None, "wall_seeker",
+                       "SCRIPTED ADVERSARY: the wall seeker (full steer toward the nearer wall) "
+                       "instead of the trained adversary, after every 10 protagonist actions."))
     index = None
-    for folder, every, note in passes:
+    for folder, every, attacker, note in passes:
         t_eval = time.perf_counter()
         rows = []
         for name in CONFIG_NAMES:
-            rows += ev.evaluate_run(runs / name, adversary, perturb_every=every, log=log)
+            rows += ev.evaluate_run(runs / name, attacker, perturb_every=every, log=log)
         meta = {
             "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine,
@@ -144,7 +162,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
                         " (runs reused)") + f"; evaluation {time.perf_counter() - t_eval:.0f}s",
         }
         path = write_report(folder, rows, scale=scale, seeds=seeds, xi=xi, runs=runs,
-                            adversary=adversary, meta=meta, note=note, perturb_every=every)
+                            adversary=attacker, meta=meta, note=note, perturb_every=every)
         log(f"wrote {path}")
         index = index or path
     return index
@@ -162,13 +180,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--stress-every", type=int, default=None, metavar="K",
                    help="also evaluate with one perturbation after every K protagonist actions")
+    p.add_argument("--wall-seeker", action="store_true",
+                   help="also evaluate with the scripted wall seeker as the adversary")
     args = p.parse_args(argv)
 
     def go() -> int:
         if args.scale not in SCALE_NAMES:
             raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
         reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
-                  stress_every=args.stress_every)
+                  stress_every=args.stress_every, wall_seeker=args.wall_seeker)
         return 0
 
     return _guard(go)

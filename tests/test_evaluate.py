@@ -67,6 +67,18 @@ def test_evaluate_cli_on_a_trained_run(smoke_runs, capsys):
     assert all(np.isfinite(r["catastrophe"]) for r in rows)
 
 
+def test_evaluate_cli_with_the_scripted_wall_seeker(smoke_runs, tmp_path, capsys):
+    out = tmp_path / "eval.json"
+    rc = ev.main([str(smoke_runs / "bsdqn"), "--adversary", "wall_seeker", "--out", str(out)])
+    assert rc == 0
+    rows = json.loads(out.read_text())
+    adv = [r for r in rows if r["condition"] == "adversarial"]
+    assert adv and all(np.isfinite(r["catastrophe"]) for r in adv)
+    # A scripted adversary has no value function, so no TD_A / TD_P.
+    assert all(r["td_a"] == 0.0 and r["td_p"] == 0.0 for r in adv)
+    assert all(r["perturbations"] > 0 for r in adv)
+
+
 def test_evaluate_cli_errors_on_missing_run(tmp_path, capsys):
     assert ev.main([str(tmp_path / "nothing")]) == 2
     assert "error: " in capsys.readouterr().err
@@ -75,11 +87,17 @@ def test_evaluate_cli_errors_on_missing_run(tmp_path, capsys):
 def test_reproduce_smoke_writes_every_file(smoke_results):
     from rararl_jax import reproduce
 
-    assert reproduce.main(["--scale", "smoke", "--seeds", "1", "--out", str(smoke_results)]) == 0
+    assert reproduce.main(["--scale", "smoke", "--seeds", "1", "--out", str(smoke_results),
+                           "--wall-seeker"]) == 0
     for name in ("table1.md", "table1.csv", "curves_none.png", "curves_random.png",
                  "curves_adversarial.png", "td_credit.png", "filmstrip.png", "curves.jsonl",
                  "index.md", "meta.json"):
         assert (smoke_results / name).stat().st_size > 0, name
+        if name != "td_credit.png":  # a scripted adversary has no value function
+            assert (smoke_results / "wall-seeker" / name).stat().st_size > 0, name
+    assert not (smoke_results / "wall-seeker" / "td_credit.png").exists()
+    assert "scripted wall_seeker" in (smoke_results / "wall-seeker" / "table1.md").read_text()
+    assert "final bsdqnadvriskaverse adversary" in (smoke_results / "table1.md").read_text()
     with open(smoke_results / "table1.csv") as f:
         table = list(csv.DictReader(f))
     assert {r["config"] for r in table} == set(CONFIG_NAMES)

@@ -264,6 +264,13 @@ def test_claims_fail():
     assert h[3] is False and h[0] is True
 
 
+def test_claim_d_does_not_hold_on_a_tie():
+    v = {c: {cond: 0.0 for cond in BASE[c]} for c in BASE}
+    claims = report.summarize_claims(fake_table(v))
+    assert [c["holds"] for c in claims] == [False, False, False, False]
+    assert "a tie, not a win" in claims[3]["evidence"]
+
+
 def test_claims_unknown_when_configs_missing():
     assert _holds({}) == [None, None, None, None]
     t = fake_table({c: BASE[c] for c in ("dqn", "bsdqnrand", "bsdqnadv")})
