@@ -55,7 +55,10 @@ def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: 
     batch = Transition(obs=obs, action=jnp.arange(B, dtype=jnp.int32) % A, ret=jnp.ones(B),
                        discount=jnp.full(B, 0.99), next_obs=obs[::-1], done=jnp.zeros(B, bool))
 
-    def step(agents, key):
+    # The batch is an argument, not a closed-over constant: as a constant XLA would
+    # fold the input preprocessing (uint8 -> float, space-to-depth) into the program
+    # at compile time, which a trainer sampling from replay never gets.
+    def step(agents, batch, key):
         out = []
         for ag, k in zip(agents, jax.random.split(key, len(agents))):
             ag, _ = update(ag, batch, bootstrap_mask(k, B, K, 1.0, 5), net.apply, opt)
@@ -67,7 +70,7 @@ def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: 
 
     def run():
         state["key"], k = jax.random.split(state["key"])
-        state["agents"] = step(state["agents"], k)
+        state["agents"] = step(state["agents"], batch, k)
         jax.block_until_ready(state["agents"])
 
     return _time(run, iters, reps)

@@ -97,10 +97,18 @@ def test_conv_valid_dot_matches_lax_conv(shape, k, s, c, o):
     x = jax.random.normal(jax.random.key(5), shape)
     w = jax.random.normal(jax.random.key(6), (k, k, c, o))
     ref = jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
-    for im2col in (False, True):
-        out = conv_valid_dot(x, w, s, im2col)
+    for im2col, out_taps in ((False, False), (True, False), (False, True)):
+        out = conv_valid_dot(x, w, s, im2col, out_taps)
         assert out.shape == ref.shape
         np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-4, atol=1e-4)
+    # Gradients wrt input and kernel (out_taps has a hand-written backward).
+    cot = jax.random.normal(jax.random.key(7), ref.shape)
+    lax_conv = lambda x, w: jax.lax.conv_general_dilated(  # noqa: E731
+        x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    g_ref = jax.grad(lambda x, w: jnp.sum(cot * lax_conv(x, w)), argnums=(0, 1))(x, w)
+    g_alt = jax.grad(lambda x, w: jnp.sum(cot * conv_valid_dot(x, w, s, out_taps=True)), argnums=(0, 1))(x, w)
+    for a, b in zip(g_ref, g_alt):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-4)
 
 
 def test_dot_impl_has_no_convolution_hlo():

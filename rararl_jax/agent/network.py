@@ -23,7 +23,31 @@ TORSOS = ("nature", "mlp")
 CONV_IMPLS = ("lax", "dot", "im2col")
 
 
-def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = False) -> jax.Array:
+@jax.custom_vjp
+def _matmul(x: jax.Array, w: jax.Array) -> jax.Array:
+    """``x [M, K] @ w [K, N]`` whose backward is two plain dots.
+
+    Autodiff of the output-taps conv leaves XLA:CPU a weight-gradient dot in a
+    transposed layout that misses its fast dot path (about 3x slower); the
+    hand-written backward keeps both gradient dots on it.
+    """
+    return jnp.dot(x, w)
+
+
+def _matmul_fwd(x, w):
+    return jnp.dot(x, w), (x, w)
+
+
+def _matmul_bwd(res, dy):
+    x, w = res
+    return jnp.dot(dy, w.T), jnp.dot(x.T, dy)
+
+
+_matmul.defvjp(_matmul_fwd, _matmul_bwd)
+
+
+def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = False,
+                   out_taps: bool = False) -> jax.Array:
     """VALID NHWC/HWIO convolution written without any convolution HLO.
 
     ``stride > 1`` is folded away by space-to-depth: the input is cropped to
@@ -32,15 +56,20 @@ def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = 
     s*s*C, O]``, which turns it into a stride-1 conv with a (kh/s) x (kw/s)
     kernel. That conv is the sum over kernel taps of a shifted slice of the
     input times the tap's ``[s*s*C, O]`` matrix (``im2col=False``), or one dot
-    with the taps' slices concatenated on the channel axis (``im2col=True``).
-    Same math as ``lax.conv_general_dilated(x, kernel, (s, s), "VALID")`` up to
-    float summation order.
+    with the taps' slices concatenated on the channel axis (``im2col=True``),
+    or (``out_taps=True``) one dot of the whole input with every tap's matrix
+    side by side, ``[B*H'*W', s*s*C] x [s*s*C, taps*O]``, followed by the sum
+    of shifted slices of its output. ``out_taps`` suits the first Nature layer
+    (O = 32, so per-tap dots are thin; N becomes 4 * 32). Same math as
+    ``lax.conv_general_dilated(x, kernel, (s, s), "VALID")`` up to float
+    summation order.
 
     Args:
       x: float [B, H, W, C].
       kernel: float [kh, kw, C, O]; ``kh % stride == kw % stride == 0``.
       stride: the conv stride (same on both axes).
       im2col: concatenate the taps' slices and do one dot instead of a sum of dots.
+      out_taps: one dot with the taps stacked on the output axis, then shifted sums.
 
     Returns:
       float [B, (H - kh) // s + 1, (W - kw) // s + 1, O].
@@ -58,6 +87,15 @@ def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = 
         x = x.reshape(b, hh, s, ww, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, hh, ww, s * s * c)
         kernel = kernel.reshape(th, s, tw, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(th, tw, s * s * c, o)
     taps = [(i, j) for i in range(th) for j in range(tw)]
+    if out_taps:
+        b, hh, ww, cc = x.shape
+        k_all = kernel.transpose(2, 0, 1, 3).reshape(cc, th * tw * o)  # [C', taps * O]
+        y = _matmul(x.reshape(-1, cc), k_all).reshape(b, hh, ww, th * tw, o)
+        out = None
+        for t, (i, j) in enumerate(taps):
+            part = y[:, i : i + oh, j : j + ow, t, :]
+            out = part if out is None else out + part
+        return out
     if im2col:
         patches = jnp.concatenate([x[:, i : i + oh, j : j + ow, :] for i, j in taps], axis=-1)
         return jnp.dot(patches, kernel.reshape(-1, o))
@@ -76,6 +114,7 @@ class DotConv(nn.Module):
     kernel_size: tuple[int, int]
     stride: int = 1
     im2col: bool = False
+    out_taps: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -84,7 +123,7 @@ class DotConv(nn.Module):
             (*self.kernel_size, x.shape[-1], self.features), jnp.float32,
         )
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
-        return conv_valid_dot(x, kernel, self.stride, self.im2col) + bias
+        return conv_valid_dot(x, kernel, self.stride, self.im2col, self.out_taps) + bias
 
 
 def default_conv_impl() -> str:
@@ -98,7 +137,7 @@ class NatureTorso(nn.Module):
     Attributes:
       conv_impl: ``"lax"`` (``nn.Conv``, convolution HLOs), ``"dot"``
         (:func:`conv_valid_dot`: space-to-depth + shifted slices + dots, no
-        convolution HLO), ``"im2col"`` (same, one dot on concatenated
+        convolution HLO; the first layer as one output-taps dot), ``"im2col"`` (same, one dot on concatenated
         patches) or ``None`` = :func:`default_conv_impl`. All give the same
         parameters (names ``Conv_0..2``, shapes of ``nn.Conv``) and the same
         outputs/gradients up to float rounding, so params are interchangeable.
@@ -142,7 +181,9 @@ class NatureTorso(nn.Module):
             if impl == "lax":
                 conv = nn.Conv(f, (k, k), strides=(s, s), padding="VALID", name=f"Conv_{i}")
             else:
-                conv = DotConv(f, (k, k), s, im2col=impl == "im2col", name=f"Conv_{i}")
+                # The first layer (O = 32) as one output-taps dot: see conv_valid_dot.
+                conv = DotConv(f, (k, k), s, im2col=impl == "im2col", out_taps=impl == "dot" and i == 0,
+                               name=f"Conv_{i}")
             x = nn.relu(conv(x))
         return x.reshape((x.shape[0], -1))  # [B, 7*7*64 = 3136]
 
