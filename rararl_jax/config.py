@@ -131,6 +131,10 @@ class TrainConfig:
     """Env steps between policy-only snapshots (for evaluation curves)."""
     keep_checkpoints: int = 2
     """How many full resumable checkpoints to keep."""
+    checkpoint_every: int = 0
+    """Env steps between full checkpoints (0: after every chunk). The last chunk and a
+    Ctrl-C always save. A pixel checkpoint holds the whole replay (~2 GB per seed), so
+    the ``paper`` preset saves every 100k steps."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -221,6 +225,7 @@ SCALE_KEYS = frozenset(
         "train.eps_finish",
         "train.chunk_steps",
         "train.snapshot_every",
+        "train.checkpoint_every",
         "train.batch_size",
         "eval.episodes",
         "eval.max_steps",
@@ -367,6 +372,7 @@ def validate(config: Config) -> Config:
         "schedule.n": config.schedule.n,
         "train.learning_starts": config.train.learning_starts,
         "train.eps_begin": config.train.eps_begin,
+        "train.checkpoint_every": config.train.checkpoint_every,
     }
     for key, value in nonneg.items():
         if value < 0:

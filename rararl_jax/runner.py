@@ -6,7 +6,8 @@ and ``reproduce`` call too. A run directory holds::
     RUN/config.yaml        the resolved config
     RUN/run.json           seeds and other run-level facts
     RUN/metrics.jsonl      one row per chunk and seed
-    RUN/checkpoints/STEP   full resumable state (latest `train.keep_checkpoints`)
+    RUN/checkpoints/STEP   full resumable state (latest `train.keep_checkpoints`), after every
+                           chunk or every `train.checkpoint_every` steps
     RUN/snapshots/STEP     policy-only parameters every `train.snapshot_every` steps
     RUN/training.png       the learning curve, written at the end
 
@@ -314,7 +315,10 @@ def run(
             prev = step - steps_per_chunk
             if step // config.train.snapshot_every > prev // config.train.snapshot_every or chunk == n_chunks:
                 ckpt.save_snapshot(out / "snapshots", step, jax.device_get(policy_params(state)))
-            checkpointer.save(step, state, {"chunk": chunk, "step": step, "num_seeds": num_seeds})
+            every = config.train.checkpoint_every
+            last = chunk == n_chunks or (max_chunks is not None and chunk - start_chunk >= max_chunks)
+            if every == 0 or step // every > prev // every or last or stop.requested:
+                checkpointer.save(step, state, {"chunk": chunk, "step": step, "num_seeds": num_seeds})
             if stop.requested:
                 interrupted = True
                 log(f"[{config.name}] stopped at chunk {chunk}; resume with --resume --out {out}")

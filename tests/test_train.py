@@ -194,6 +194,16 @@ def test_train_chunk_retrace_guard_and_determinism():
         jax.jit(jax.vmap(fns.train_chunk))(jax.vmap(fns.init)(jax.random.split(jax.random.key(0), 2)))
 
 
+def test_checkpoint_every_skips_chunks_but_keeps_the_last(tmp_path):
+    # chunks end at 160, 320, 480: every 320 steps saves at 320, and the last chunk always saves.
+    args = ["--config", "bsdqn", "--scale", "smoke", "--set", "train.checkpoint_every=320",
+            "--set", "train.keep_checkpoints=5", "--out", str(tmp_path / "run")]
+    assert train_main(args) == 0
+    saved = sorted(int(p.name) for p in (tmp_path / "run" / "checkpoints").iterdir() if p.name.isdigit())
+    assert saved == [320, 480]
+    assert load_config("bsdqn", "paper").train.checkpoint_every == 100_000
+
+
 def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     import signal
     import time

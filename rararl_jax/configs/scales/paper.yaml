@@ -7,5 +7,6 @@ train:
   replay_capacity: 100000
   chunk_steps: 20000
   snapshot_every: 50000
+  checkpoint_every: 100000   # a checkpoint holds the 2 GB pixel replay
 schedule:
   xi: 550000
