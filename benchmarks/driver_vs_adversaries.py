@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax
-
 from rararl_jax import evaluate as ev
 from rararl_jax.env import scripted_driver
 
@@ -38,10 +36,8 @@ def main() -> int:
     print("|---|---:|---:|---:|")
     for name, pert in perturbers:
         for every in ((10,) if pert is None else (10, 2)):
-            fn = jax.jit(lambda k, pert=pert, every=every: ev.run_episodes(
-                env, driver, pert, k, num_episodes=config.eval.episodes,
-                max_steps=config.eval.max_steps, perturb_every=every))
-            s = ev.summarize(jax.device_get(fn(jax.random.key(ev.EVAL_SEED))))
+            s = ev.evaluate_actors(env, driver, pert, num_episodes=config.eval.episodes,
+                                   max_steps=config.eval.max_steps, perturb_every=every)
             print(f"| {name} | {every if pert is not None else '-'} | {s['catastrophe']:.2f} ± "
                   f"{s['catastrophe_std']:.2f} | {s['total_progress']:.0f} |")
     return 0

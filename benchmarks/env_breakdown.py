@@ -1,41 +1,61 @@
 """Where a pixel env step's time goes (run by hand): AutoReset step, plain step, rendering alone.
 
-N = 256 envs, 16 steps per jitted lax.scan, random actions, michigan, first-person pixels.
+N = 256 envs, one jitted ``lax.scan`` of 16 steps, random actions, ``michigan``,
+first-person pixels; best of ``--repeats`` timed calls after a warm-up. The
+stepped rows use ``env_speed.jax_steps_per_second``; the renderer row draws
+the start poses (shifted a little each step) in the same scan layout.
 
-    python benchmarks/env_breakdown.py
+    python benchmarks/env_breakdown.py [--repeats 3]
 """
+
+from __future__ import annotations
+
+import argparse
 import time
-import rararl_jax, jax, jax.numpy as jnp
-from rararl_jax.env import make_env, AutoReset
+
+import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from env_speed import jax_steps_per_second
+from rararl_jax.env import make_env
+
 N, T = 256, 16
-env = make_env("michigan", obs_type="pixels")
-def run(stepper):
-    def f(state, key):
-        def body(st, k):
-            a = jax.random.randint(k, (N,), 0, 9)
-            st = jax.vmap(stepper)(st, a)
-            return st, st.reward.sum()
-        return jax.lax.scan(body, state, jax.random.split(key, T))
-    return jax.jit(f)
-st0 = jax.vmap(AutoReset(env).reset)(jax.random.split(jax.random.key(0), N))
-for name, stepper in (("autoreset", AutoReset(env).step), ("plain", env.step)):
-    f = run(stepper)
-    s, _ = f(st0, jax.random.key(1)); jax.block_until_ready(s)
-    t = time.perf_counter()
-    for i in range(3):
-        s, r = f(s, jax.random.key(i)); 
-    jax.block_until_ready(r)
-    dt = (time.perf_counter() - t) / 3
-    print(f"{name}: {N * T / dt:,.0f} steps/s", flush=True)
-# render only in the same scan structure
-r = env.renderer
-def fr(xy, h, key):
-    def body(c, k):
-        img = jax.vmap(r.first_person)(xy + c, h)
-        return c + 0.1, img[:, 0, 0, 0].sum()
-    return jax.lax.scan(body, jnp.zeros(2), jax.random.split(key, T))[1]
-g = jax.jit(fr)
-xy, h = st0.pipeline_state.car.xy, st0.pipeline_state.car.heading
-jax.block_until_ready(g(xy, h, jax.random.key(0)))
-t = time.perf_counter(); [jax.block_until_ready(g(xy, h, jax.random.key(i))) for i in range(3)]
-print(f"render-only scan: {N * T / ((time.perf_counter() - t) / 3):,.0f} frames/s")
+
+
+def render_frames_per_second(repeats: int) -> float:
+    """Best-of-``repeats`` first-person frames/s of N poses per step, in one jitted scan."""
+    env = make_env("michigan", obs_type="pixels")
+    renderer = env.renderer
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), N))
+    xy, heading = state.pipeline_state.car.xy, state.pipeline_state.car.heading
+
+    @jax.jit
+    def run(xy, heading):
+        def body(shift, _):
+            img = jax.vmap(renderer.first_person)(xy + shift, heading)
+            return shift + 0.1, img[:, 0, 0, 0].sum()
+        return jax.lax.scan(body, jnp.zeros(2), None, length=T)[1]
+
+    jax.block_until_ready(run(xy, heading))
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(xy, heading))
+        best = min(best, time.perf_counter() - t0)
+    return N * T / best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    for name, auto in (("AutoReset(env).step", True), ("plain env.step", False)):
+        print(f"{name}, pixels, N={N}: {jax_steps_per_second('pixels', N, T, args.repeats, auto_reset=auto):,.0f} "
+              "steps/s", flush=True)
+    print(f"renderer alone, N={N}: {render_frames_per_second(args.repeats):,.0f} frames/s")
+
+
+if __name__ == "__main__":
+    main()

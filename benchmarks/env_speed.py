@@ -27,9 +27,10 @@ _STEPS = {("pixels", 1): 1000, ("pixels", 16): 400, ("pixels", 256): 60,
 
 
 def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: int = 3,
-                         track: str = "michigan", view: str = "first_person") -> float:
-    """Best-of-``repeats`` env steps/s of N vmapped envs in one jitted scan."""
-    env = AutoReset(make_env(track, obs_type=obs_type, view=view))
+                         track: str = "michigan", view: str = "first_person", auto_reset: bool = True) -> float:
+    """Best-of-``repeats`` env steps/s of N vmapped envs in one jitted scan (``AutoReset`` unless told)."""
+    env = make_env(track, obs_type=obs_type, view=view)
+    env = AutoReset(env) if auto_reset else env
     reset = jax.jit(jax.vmap(env.reset))
 
     @jax.jit

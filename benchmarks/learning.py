@@ -41,9 +41,8 @@ def _reference(config, policy):
     """Mean total progress / catastrophe of a non-learning policy on the evaluation episodes."""
     env = ev.build_env(config, max_steps=config.eval.max_steps)
     actor = ev.scripted_actor(policy, env) if policy is not None else ev.random_actor()
-    fn = jax.jit(lambda key: ev.run_episodes(env, actor, None, key, num_episodes=config.eval.episodes,
-                                             max_steps=config.eval.max_steps))
-    return ev.summarize(jax.device_get(fn(jax.random.key(ev.EVAL_SEED))))
+    return ev.evaluate_actors(env, actor, None, num_episodes=config.eval.episodes,
+                              max_steps=config.eval.max_steps)
 
 
 def _machine() -> str:

@@ -87,6 +87,11 @@ def scripted_actor(policy_fn: Callable, env: Any) -> Actor:
     return Actor(act)
 
 
+def is_scripted(adversary: Any) -> bool:
+    """Whether an adversary spec names a scripted adversary (else it is ``(config, params)``)."""
+    return isinstance(adversary, str)
+
+
 def adversary_actor(adversary: Any, env: Any, params: Any = None) -> Actor:
     """The perturber of the ``adversarial`` condition.
 
@@ -96,14 +101,14 @@ def adversary_actor(adversary: Any, env: Any, params: Any = None) -> Actor:
       env: the evaluation env (scripted adversaries read its state).
       params: adversary params to use instead of ``adversary[1]`` (e.g. traced).
     """
-    if isinstance(adversary, str):
+    if is_scripted(adversary):
         return scripted_actor(SCRIPTED_ADVERSARIES[adversary], env)
     return network_actor(adversary[0], "adversary", adversary[1] if params is None else params)
 
 
 def describe_adversary(adversary: Any, source: str = "") -> str:
     """Human-readable name of an adversary spec (for tables and reports)."""
-    if isinstance(adversary, str):
+    if is_scripted(adversary):
         return f"scripted {adversary}"
     return f"final {source or adversary[0].name} adversary (seed 0)"
 
@@ -197,6 +202,14 @@ def run_episodes(
     return (acc, rec) if record else acc
 
 
+def evaluate_actors(env: Any, protagonist: Actor, perturber: Actor | None, *, num_episodes: int,
+                    max_steps: int, perturb_every: int = 10) -> dict[str, float]:
+    """Jit and run :func:`run_episodes` from the fixed evaluation seed; its :func:`summarize`."""
+    fn = jax.jit(lambda key: run_episodes(env, protagonist, perturber, key, num_episodes=num_episodes,
+                                          max_steps=max_steps, perturb_every=perturb_every))
+    return summarize(jax.device_get(fn(jax.random.key(EVAL_SEED))))
+
+
 def summarize(metrics: EpisodeMetrics) -> dict[str, float]:
     """Mean and std over episodes of every per-episode metric."""
     out: dict[str, float] = {}
@@ -261,7 +274,7 @@ class Evaluator:
 
     def evaluate(self, protagonist_params: Any, condition: str) -> list[dict[str, float]]:
         """Evaluate stacked protagonist params [S, ...] under ``condition``; one summary per seed."""
-        trained = condition == "adversarial" and self.adversary is not None and not isinstance(self.adversary, str)
+        trained = condition == "adversarial" and self.adversary is not None and not is_scripted(self.adversary)
         adv_params = self.adversary[1] if trained else None
         metrics = self._fn(condition)(protagonist_params, adv_params, jax.random.key(EVAL_SEED))
         metrics = jax.device_get(metrics)
@@ -360,8 +373,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 __all__ = [
     "Actor", "CONDITIONS", "EpisodeMetrics", "Evaluator", "SCRIPTED_ADVERSARIES", "adversary_actor",
-    "describe_adversary", "evaluate_run", "final_adversary", "format_table", "load_adversary",
-    "load_run", "network_actor", "random_actor", "run_episodes", "scripted_actor", "summarize",
+    "describe_adversary", "evaluate_actors", "evaluate_run", "final_adversary", "format_table",
+    "is_scripted", "load_adversary", "load_run", "network_actor", "random_actor", "run_episodes", "scripted_actor", "summarize",
 ]
 
 if __name__ == "__main__":

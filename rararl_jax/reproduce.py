@@ -84,7 +84,7 @@ def filmstrip(protagonist_run: Path, adversary: Any, path: Path,
         rows.append((np.asarray(frames)[:, 0], np.asarray(actors)[:, 0]))
     frames_top, frames_bottom = rows[0][0], rows[1][0]
     titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
-    top = "wall seeker" if isinstance(adversary, str) else "trained adversary"
+    top = adversary.replace("_", " ") if ev.is_scripted(adversary) else "trained adversary"
     return figures.save_filmstrip_figure(frames_top, frames_bottom, path, top_label=top,
                                         panel_titles=(titles[0], titles[1]))
 
@@ -100,7 +100,7 @@ def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int
     figs = {}
     for path in figures.plot_all_curves(rows, out, xi=xi):
         figs[Path(path).stem] = str(path)
-    if not isinstance(adversary, str):  # a scripted adversary has no value function: no TD_A / TD_P
+    if not ev.is_scripted(adversary):  # a scripted adversary has no value function: no TD_A / TD_P
         td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
         td = figures.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
         if td:

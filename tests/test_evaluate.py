@@ -24,9 +24,7 @@ def env():
 
 def _run(env, perturber):
     driver = ev.scripted_actor(scripted_driver, env)
-    fn = jax.jit(lambda key: ev.run_episodes(env, driver, perturber, key,
-                                             num_episodes=EPISODES, max_steps=STEPS))
-    return ev.summarize(jax.device_get(fn(jax.random.key(ev.EVAL_SEED))))
+    return ev.evaluate_actors(env, driver, perturber, num_episodes=EPISODES, max_steps=STEPS)
 
 
 def test_scripted_driver_has_no_catastrophe_unperturbed(env):

@@ -58,11 +58,12 @@ def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.95, brake_fra
     sigma = env_state.offset + preview_time * v_lat
     nxt = car_lib.next_steer(p, car.steer, jnp.array([1.0, 0.0, -1.0]))
     yaw_next = car_lib.next_yaw_rate(p, car.yaw_rate, nxt, v, v)
-    dangle = yaw_next - v * track_lib.curvature_at(t, car.s)
+    k_ahead = track_lib.curvature_at(t, car.s + _SPEED_LOOKAHEAD)  # [0] is the curvature here
+    dangle = yaw_next - v * k_ahead[0]
     sigma_next = sigma + p.dt * (v_lat + preview_time * v * jnp.cos(env_state.angle) * dangle)
     steer_col = jnp.argmin(jnp.abs(sigma_next - sigma * jnp.exp(-p.dt / settle_time)))
 
-    k_ahead = jnp.abs(track_lib.curvature_at(t, car.s + _SPEED_LOOKAHEAD))
+    k_ahead = jnp.abs(k_ahead)
     v_safe = jnp.sqrt(lat_accel_frac * p.lat_accel_max / jnp.maximum(k_ahead, 1e-6))
     v_allow = jnp.sqrt(v_safe**2 + 2.0 * brake_frac * p.brake * _SPEED_LOOKAHEAD)
     v_target = jnp.minimum(p.max_speed, jnp.min(v_allow))
