@@ -180,7 +180,7 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
     xi, m, n = cfg.schedule.xi, cfg.schedule.m, cfg.schedule.n
 
     probe = jax.eval_shape(env.reset, jax.random.key(0))
-    frame_spec = probe.info["frame"]
+    frame_spec = jax.eval_shape(lambda k: env.frame(env.reset(k)), jax.random.key(0))
     pixels = cfg.env.obs_type == "pixels"
     stack = probe.obs.shape[-1] // frame_spec.shape[-1] if pixels else 1
     buffer = replay_lib.make_replay(
@@ -289,7 +289,7 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
         next_state = rollout.step_envs(env, env_state, actions)
         replay_state = buffer.add(
             state.replay,
-            env_state.info["frame"],
+            env.frame(env_state),
             actions,
             next_state.reward,
             next_state.info["terminated"],

@@ -14,7 +14,7 @@ from rararl_jax.env import METRIC_KEYS, STATE_OBS_SIZE, AutoReset, EnvParams, ma
 from rararl_jax.env import driving as driving_lib
 from rararl_jax.env import car as car_lib
 
-INFO_KEYS = {"frame", "first", "terminated", "truncated", "rng"}
+INFO_KEYS = {"first", "terminated", "truncated", "rng"}
 
 
 @pytest.fixture(scope="module")
@@ -171,11 +171,14 @@ def test_pixel_obs_dtype_shape_and_frame_stack():
     np.testing.assert_array_equal(state.obs[..., :3], state.obs[..., 9:])  # first frame repeated
     assert set(state.info) == INFO_KEYS and set(state.metrics) == set(METRIC_KEYS)
     step = jax.jit(env.step)
-    frames = [state.info["frame"]]
+    render = jax.jit(env.render)  # the renderer on its own, outside the env step
+    frames = [render(state.pipeline_state)]
+    np.testing.assert_array_equal(state.obs, jnp.tile(frames[0], (1, 1, 4)))
     for a in (1, 1, 0, 2):
         state = step(state, jnp.int32(a))
-        frames.append(state.info["frame"])
-        assert set(state.info) == INFO_KEYS and state.info["frame"].dtype == jnp.uint8
+        frames.append(render(state.pipeline_state))
+        assert set(state.info) == INFO_KEYS and env.frame(state).dtype == jnp.uint8
+        np.testing.assert_array_equal(env.frame(state), frames[-1])
     np.testing.assert_array_equal(state.obs, jnp.concatenate(frames[-4:], axis=-1))  # oldest first
     assert not np.array_equal(frames[0], frames[-1])  # motion is visible
     assert int(state.obs.max()) > 200 and int(state.obs.min()) < 120
@@ -231,7 +234,7 @@ def test_auto_reset_next_step_semantics():
     assert float(fresh.info["first"]) == 1.0 and float(fresh.done) == 0.0 and float(fresh.reward) == 0.0
     assert all(float(v) == 0.0 for v in fresh.metrics.values())
     assert int(fresh.pipeline_state.step) == 0
-    np.testing.assert_array_equal(fresh.obs, jnp.tile(fresh.info["frame"], (1, 1, 4)))
+    np.testing.assert_array_equal(fresh.obs, jnp.tile(env.render(fresh.pipeline_state), (1, 1, 4)))
     assert float(jnp.linalg.norm(fresh.pipeline_state.car.xy - state0.pipeline_state.car.xy)) > 1.0
     k_old = jax.random.key_data(ended.info["rng"])
     k_new = jax.random.key_data(fresh.info["rng"])

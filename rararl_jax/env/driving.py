@@ -209,6 +209,31 @@ class DrivingEnv(brax_base.Env):
             return self.render(es)
         return self._state_obs(es)
 
+    def frame(self, state: brax_base.State):
+        """The newest frame of ``state.obs``: uint8 [84, 84, 3] for pixels (the
+        last three channels of the stack), the float32 [11] vector for state."""
+        if self.obs_type == "pixels":
+            return state.obs[..., -3:]
+        return state.obs
+
+    def _push_frame(self, stack, es: EnvState, do_reset):
+        """The next pixel stack: ``stack`` shifted by one frame plus the frame of
+        ``es``, or that frame repeated four times where ``do_reset`` is set.
+
+        Written for XLA:CPU (measured, N = 256 envs: 11k -> ~30k env steps/s):
+        the renderer's uint8 colour-index image is materialised once and both
+        RGB gathers read it, so the colour gathers fuse into the one pass that
+        writes the stack. Selecting between a shifted stack and a tiled RGB
+        frame, or returning the RGB frame as a second output, makes XLA
+        materialise the [N, 84, 84, 3] frame first, which runs ~4x slower.
+        """
+        r = self.renderer
+        idx = jax.lax.optimization_barrier(r.index(self.view, es.car.xy, es.car.heading))
+        older = stack[..., 3:]
+        if do_reset is not None:
+            older = jnp.where(do_reset, r.colours(idx, repeat=3), older)
+        return jnp.concatenate([older, r.colours(idx)], axis=-1)
+
     def _random_start(self, key) -> EnvState:
         """Random start: uniform s, near the centre, nearly aligned, moderate speed."""
         p, t = self.params, self.track
@@ -234,14 +259,15 @@ class DrivingEnv(brax_base.Env):
 
         Returns:
           brax State with obs, reward 0, done 0, zero metrics and info
-          {frame, first=1, terminated=0, truncated=0, rng}.
+          {first=1, terminated=0, truncated=0, rng}. The newest frame of any
+          state is :meth:`frame`.
         """
         key, k_start = jax.random.split(_as_key(rng))
         es = self._random_start(k_start)
         frame = self._frame(es)
         obs = jnp.tile(frame, (1, 1, 4)) if self.obs_type == "pixels" else frame
         zero = jnp.float32(0.0)
-        info = {"frame": frame, "first": jnp.float32(1.0), "terminated": zero, "truncated": zero, "rng": key}
+        info = {"first": jnp.float32(1.0), "terminated": zero, "truncated": zero, "rng": key}
         return brax_base.State(pipeline_state=es, obs=obs, reward=zero, done=zero,
                                metrics=self._zero_metrics(), info=info)
 
@@ -279,19 +305,13 @@ class DrivingEnv(brax_base.Env):
             terminated, truncated = sel(0.0, terminated), sel(0.0, truncated)
             key = jax.tree_util.tree_map(sel, key_r, key)
             first = sel(1.0, first).astype(jnp.float32)
-        frame = self._frame(new)
         if self.obs_type == "pixels":
-            obs = jnp.concatenate([state.obs[..., 3:], frame], axis=-1)
-            if do_reset is not None:
-                obs = jnp.where(do_reset, jnp.tile(frame, (1, 1, 4)), obs)
-            # Read the frame back from the obs: carrying the rendered frame in
-            # two outputs makes XLA CPU ~4x slower here.
-            frame = obs[..., -3:]
+            obs = self._push_frame(state.obs, new, do_reset)
         else:
-            obs = frame
+            obs = self._state_obs(new)
         done = jnp.maximum(terminated, truncated)
         info = dict(state.info)  # keeps keys that wrappers (e.g. brax EpisodeWrapper) added
-        info.update(frame=frame, first=first, terminated=terminated, truncated=truncated, rng=key)
+        info.update(first=first, terminated=terminated, truncated=truncated, rng=key)
         return state.replace(pipeline_state=new, obs=obs, reward=metrics["reward"], done=done,
                              metrics=metrics, info=info)
 

@@ -124,6 +124,8 @@ class Renderer:
         # panels (light, dark base), the top-down wall and the car.
         table = np.concatenate([_PALETTE, sky, wall_cols, wall_cols // 2, _PALETTE_TOP[[WALL_A]],
                                 np.array([[220, 20, 20]], np.uint8)])
+        if len(table) > 256:  # rows are addressed by a uint8 index image
+            raise ValueError(f"colour table has {len(table)} rows (> 256); lower horizon={horizon}")
         self._table = jnp.asarray(table.reshape(-1))
         g = len(_PALETTE)
         self._sky_idx = jnp.asarray(np.repeat(g + np.arange(horizon)[:, None], n, 1), jnp.int32)
@@ -164,9 +166,15 @@ class Renderer:
         iy = jnp.clip(((wy - self._origin[1]) * self._inv_cell).astype(jnp.int32), 0, gy - 1)
         return iy * gx + ix
 
-    def _rgb(self, idx):
-        """uint8 [..., 3] colours of colour-table rows ``idx`` (a small, cached table)."""
-        return self._table.at[3 * idx[..., None] + jnp.arange(3)].get(mode="promise_in_bounds")
+    def colours(self, idx, repeat: int = 1):
+        """uint8 [..., 3 * repeat] colours of colour-table rows ``idx``.
+
+        ``idx`` is an image of rows of the small, cache-resident colour table
+        (what :meth:`index` returns); ``repeat > 1`` repeats the RGB triple on
+        the channel axis (a frame stack restarted with one frame).
+        """
+        i3 = 3 * jnp.asarray(idx, jnp.int32)[..., None]
+        return self._table.at[i3 + jnp.arange(3 * repeat) % 3].get(mode="promise_in_bounds")
 
     def _class(self, idx):
         """int32 colour classes of grid cells ``idx`` (the one big-memory gather)."""
@@ -176,11 +184,11 @@ class Renderer:
         """Whether grid cells ``idx`` lie beyond a wall."""
         return self._class(idx) >= WALL_A
 
-    def first_person(self, xy, heading):
-        """First-person view of a car at pose (xy [2], heading).
+    def first_person_index(self, xy, heading):
+        """Colour-table rows of the first-person view of a car at pose (xy [2], heading).
 
         Returns:
-          uint8 [84, 84, 3] RGB image.
+          uint8 [84, 84]; :meth:`colours` turns it into the RGB image.
         """
         cls = self._class(self._index(xy, heading, self._fx, self._fy))  # [HF, W]
         zz = jnp.where(cls >= WALL_A, self._z[:, None], jnp.float32(1e6))
@@ -201,22 +209,30 @@ class Renderer:
         in_wall = (ry >= top[None, :]) & (ry <= bottom[None, :])  # [84, W]
         wall_idx = self._wall_idx + panel[None, :] + 2 * (ry >= base[None, :])
         full = jnp.concatenate([self._sky_idx, cls], axis=0)  # [84, W]
-        return self._rgb(jnp.where(in_wall, wall_idx, full))
+        return jnp.where(in_wall, wall_idx, full).astype(jnp.uint8)
 
-    def top_down(self, xy, heading):
-        """Ego-centred top-down view (car heading up, ~63 m wide).
+    def first_person(self, xy, heading):
+        """First-person view of a car at pose (xy [2], heading): uint8 [84, 84, 3] RGB."""
+        return self.colours(self.first_person_index(xy, heading))
 
-        Returns:
-          uint8 [84, 84, 3] RGB image.
-        """
+    def top_down_index(self, xy, heading):
+        """Colour-table rows of the ego-centred top-down view: uint8 [84, 84]."""
         cls = self._class(self._index(xy, heading, self._td_x, self._td_y))
         cls = jnp.where(cls >= WALL_A, self._top_wall_idx, cls)
-        return self._rgb(jnp.where(self._car_mask, self._car_idx, cls))
+        return jnp.where(self._car_mask, self._car_idx, cls).astype(jnp.uint8)
+
+    def top_down(self, xy, heading):
+        """Ego-centred top-down view (car heading up, ~63 m wide): uint8 [84, 84, 3] RGB."""
+        return self.colours(self.top_down_index(xy, heading))
+
+    def index(self, view: str, xy, heading):
+        """Colour-table rows (uint8 [84, 84]) of ``view`` at a car pose; see :meth:`colours`."""
+        if view == "first_person":
+            return self.first_person_index(xy, heading)
+        if view == "top_down":
+            return self.top_down_index(xy, heading)
+        raise ValueError(f"unknown view {view!r}; allowed: {', '.join(VIEWS)}")
 
     def render(self, view: str, xy, heading):
-        """Render ``view`` ("first_person" or "top_down") at a car pose."""
-        if view == "first_person":
-            return self.first_person(xy, heading)
-        if view == "top_down":
-            return self.top_down(xy, heading)
-        raise ValueError(f"unknown view {view!r}; allowed: {', '.join(VIEWS)}")
+        """Render ``view`` ("first_person" or "top_down") at a car pose: uint8 [84, 84, 3]."""
+        return self.colours(self.index(view, xy, heading))
