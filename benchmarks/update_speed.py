@@ -76,6 +76,46 @@ def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: 
     return _time(run, iters, reps)
 
 
+def _jax_scan_case(pixels: bool, two_agents: bool, iters: int, reps: int, steps: int = 8) -> float:
+    """Updates/s with ``steps`` updates per jitted call, inside one ``lax.scan``, as the trainer runs them.
+
+    Every scan step gets its own batch (a scanned-over stack of ``steps``
+    different batches), so nothing is loop-invariant for XLA to hoist. Unlike
+    a Python loop of jitted calls, the scan allocates its working buffers once
+    per call rather than once per update.
+    """
+    if pixels:
+        net = EnsembleQNetwork(K, A, torso="nature")
+        obs = jax.random.randint(jax.random.key(0), (steps, B, 84, 84, 12), 0, 256).astype(jnp.uint8)
+    else:
+        net = EnsembleQNetwork(K, A, torso="mlp")
+        obs = jax.random.normal(jax.random.key(0), (steps, B, STATE_DIM))
+    opt = make_optimizer(1e-4)
+    agents = [init_agent(jax.random.key(i + 1), net, obs[0, :1], opt) for i in range(2 if two_agents else 1)]
+    act = jnp.broadcast_to(jnp.arange(B, dtype=jnp.int32) % A, (steps, B))
+    batches = Transition(obs=obs, action=act, ret=jnp.ones((steps, B)), discount=jnp.full((steps, B), 0.99),
+                         next_obs=jnp.roll(obs, 1, axis=0), done=jnp.zeros((steps, B), bool))
+
+    def step(agents, batches, key):
+        def body(agents, xs):
+            batch, k = xs
+            out = []
+            for ag, kk in zip(agents, jax.random.split(k, len(agents))):
+                out.append(update(ag, batch, bootstrap_mask(kk, B, K, 1.0, 5), net.apply, opt)[0])
+            return out, None
+        return jax.lax.scan(body, agents, (batches, jax.random.split(key, steps)))[0]
+
+    step = jax.jit(step, donate_argnums=0)
+    state = {"agents": agents, "key": jax.random.key(9)}
+
+    def run():
+        state["key"], k = jax.random.split(state["key"])
+        state["agents"] = step(state["agents"], batches, k)
+        jax.block_until_ready(state["agents"])
+
+    return steps * _time(run, max(1, iters // steps), reps)
+
+
 def _torch_cases(iters: int, reps: int, compile_: bool, threads: int) -> dict[str, float]:
     import torch
     import torch.nn as tnn
@@ -170,6 +210,12 @@ def main() -> None:
             rows.append((name, ups))
             extra = f"  (each call updates both agents: {2 * ups:.1f} agent-updates/s)" if two else ""
             print(f"{name:32s} {ups:8.1f} updates/s{extra}", flush=True)
+    for pixels, two in ((True, False), (True, True), (False, False), (False, True)):
+        ups = _jax_scan_case(pixels, two, args.iters, args.reps)
+        name = f"jax {'pixels' if pixels else 'state'} {'2 agents' if two else '1 agent'} scan"
+        rows.append((name, ups))
+        extra = f"  (each step updates both agents: {2 * ups:.1f} agent-updates/s)" if two else ""
+        print(f"{name:32s} {ups:8.1f} updates/s{extra}", flush=True)
     print(f"load avg now {os.getloadavg()[0]:.1f}")
     if not args.no_torch:
         import torch

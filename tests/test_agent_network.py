@@ -119,3 +119,26 @@ def test_dot_impl_has_no_convolution_hlo():
     assert "convolution" not in hlo
     with pytest.raises(ValueError, match="conv_impl"):
         EnsembleQNetwork(2, conv_impl="fft").init(jax.random.key(0), x)
+
+
+def test_u8_conv_relu_matches_lax_conv_and_its_grads():
+    from rararl_jax.agent.network import u8_conv_relu
+
+    x = jax.random.randint(jax.random.key(8), (2, 24, 28, 3), 0, 256).astype(jnp.uint8)
+    w = jax.random.normal(jax.random.key(9), (8, 8, 3, 5))
+    b = jax.random.normal(jax.random.key(10), (5,))  # some outputs negative: the ReLU mask matters
+
+    def ref(w, b):
+        y = jax.lax.conv_general_dilated(x.astype(jnp.float32) / 255.0, w, (4, 4), "VALID",
+                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return jax.nn.relu(y + b)
+
+    out, want = jax.jit(u8_conv_relu, static_argnums=3)(x, w, b, 4), ref(w, b)
+    assert out.shape == want.shape == (2, 5, 6, 5)
+    assert 0 < float(jnp.mean(want > 0)) < 1
+    np.testing.assert_allclose(np.asarray(out), np.asarray(want), rtol=1e-4, atol=1e-5)
+    cot = jax.random.normal(jax.random.key(11), want.shape)
+    g_want = jax.grad(lambda w, b: jnp.sum(cot * ref(w, b)), argnums=(0, 1))(w, b)
+    g_out = jax.jit(jax.grad(lambda w, b: jnp.sum(cot * u8_conv_relu(x, w, b, 4)), argnums=(0, 1)))(w, b)
+    for a, g in zip(g_want, g_out):
+        np.testing.assert_allclose(np.asarray(g), np.asarray(a), rtol=1e-4, atol=1e-4)

@@ -12,6 +12,7 @@ Output axis order: ``[batch, head, action]``.
 
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import chex
@@ -106,6 +107,97 @@ def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = 
     return out
 
 
+def _space_to_depth(x: jax.Array, s: int, rows: int, cols: int) -> jax.Array:
+    """``[B, H, W, C] -> [B, rows, cols, s*s*C]``: non-overlapping s x s blocks as channels."""
+    b, c = x.shape[0], x.shape[-1]
+    x = x[:, : rows * s, : cols * s, :]
+    return x.reshape(b, rows, s, cols, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, rows, cols, s * s * c)
+
+
+def _space_to_depth_t(obs: jax.Array, s: int, rows: int, cols: int) -> jax.Array:
+    """float32 ``[s*s*C, B*rows*cols]``: :func:`_space_to_depth` of uint8 frames, scaled and transposed."""
+    b, c = obs.shape[0], obs.shape[-1]
+    x = obs[:, : rows * s, : cols * s, :].reshape(b, rows, s, cols, s, c).transpose(2, 4, 5, 0, 1, 3)
+    return x.reshape(s * s * c, b * rows * cols).astype(jnp.float32) / 255.0
+
+
+def _taps_matrix(kernel: jax.Array, s: int) -> jax.Array:
+    """``[kh, kw, C, O]`` kernel -> ``[s*s*C, taps*O]``: every tap's space-to-depth matrix side by side."""
+    kh, kw, c, o = kernel.shape
+    th, tw = kh // s, kw // s
+    k = kernel.reshape(th, s, tw, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(th, tw, s * s * c, o)
+    return k.transpose(2, 0, 1, 3).reshape(s * s * c, th * tw * o)
+
+
+def _u8_conv_relu_parts(obs, kernel, bias, stride):
+    b, h, w, _ = obs.shape
+    kh, kw, _, o = kernel.shape
+    oh, ow = (h - kh) // stride + 1, (w - kw) // stride + 1
+    th, tw = kh // stride, kw // stride
+    x = _space_to_depth(obs, stride, oh - 1 + th, ow - 1 + tw).astype(jnp.float32) / 255.0
+    x = x.reshape(-1, x.shape[-1])  # [B*H'*W', s*s*C]
+    y = jnp.dot(x, _taps_matrix(kernel, stride)).reshape(b, oh - 1 + th, ow - 1 + tw, th * tw, o)
+    pre = bias
+    for t, (i, j) in enumerate((i, j) for i in range(th) for j in range(tw)):
+        pre = pre + y[:, i : i + oh, j : j + ow, t, :]
+    return jax.nn.relu(pre), x
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def u8_conv_relu(obs: jax.Array, kernel: jax.Array, bias: jax.Array, stride: int) -> jax.Array:
+    """``relu(conv(obs / 255, kernel) + bias)`` for uint8 ``obs``, VALID, as one output-taps dot.
+
+    The Nature torso's first layer on XLA:CPU (see :func:`conv_valid_dot`,
+    ``out_taps``): the uint8 frames are space-to-depth'd and scaled in one
+    pass, multiplied by every tap's matrix at once and the taps' shifted
+    outputs summed. The hand-written backward keeps the ReLU output as its
+    residual, so the pre-activation is not recomputed, takes the bias gradient
+    from the masked output gradient as a dot with ones, and computes the
+    kernel gradient as one plain dot ``x^T dY``; the uint8 input has no
+    gradient. Plain autodiff of the same forward recomputed the four-tap sum
+    inside a slow reduction for the bias gradient (about 3.4 ms of a 27 ms
+    forward+backward at batch 32).
+
+    Args:
+      obs: uint8 [B, H, W, C].
+      kernel: float32 [kh, kw, C, O], ``kh % stride == kw % stride == 0``.
+      bias: float32 [O].
+      stride: conv stride (static).
+
+    Returns:
+      float32 [B, (H - kh) // stride + 1, (W - kw) // stride + 1, O].
+    """
+    return _u8_conv_relu_parts(obs, kernel, bias, stride)[0]
+
+
+def _u8_conv_relu_fwd(obs, kernel, bias, stride):
+    out, _ = _u8_conv_relu_parts(obs, kernel, bias, stride)
+    return out, (obs, out, kernel)
+
+
+def _u8_conv_relu_bwd(stride, res, dout):
+    obs, out, kernel = res
+    kh, kw, _, o = kernel.shape
+    th, tw = kh // stride, kw // stride
+    dpre = jnp.where(out > 0, dout, 0.0)  # [B, oh, ow, O]
+    pads = [jnp.pad(dpre, ((0, 0), (i, th - 1 - i), (j, tw - 1 - j), (0, 0)))
+            for i in range(th) for j in range(tw)]
+    dy = jnp.stack(pads, axis=3).reshape(-1, th * tw * o)  # [B*H'*W', taps*O]
+    _, taps_vjp = jax.vjp(lambda k: _taps_matrix(k, stride), kernel)
+    # dW = x^T dY with x^T built directly from the uint8 frames: contracting the
+    # stored x on its leading axis missed XLA:CPU's fast (YNN) dot path (Eigen,
+    # ~2x slower), and XLA folds a plain transpose of x back into that dot.
+    x_t = _space_to_depth_t(obs, stride, dpre.shape[1] - 1 + th, dpre.shape[2] - 1 + tw)
+    (dkernel,) = taps_vjp(jnp.dot(x_t, dy))
+    # The bias gradient as a dot with ones: XLA:CPU's reduction over the
+    # [B*oh*ow] major axis took ~3.5 ms here, the dot ~0.1 ms.
+    dbias = jnp.dot(jnp.ones((1, dpre.size // o), dpre.dtype), dpre.reshape(-1, o))[0]
+    return None, dkernel, dbias
+
+
+u8_conv_relu.defvjp(_u8_conv_relu_fwd, _u8_conv_relu_bwd)
+
+
 class DotConv(nn.Module):
     """VALID conv with ``nn.Conv``'s parameters (``kernel [kh, kw, C, O]``,
     ``bias [O]``, same initialisers) computed by :func:`conv_valid_dot`."""
@@ -118,11 +210,16 @@ class DotConv(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
+        """float [B, H, W, C] -> conv + bias; uint8 input (``out_taps`` only) -> :func:`u8_conv_relu`."""
         kernel = self.param(
             "kernel", nn.initializers.lecun_normal(),
             (*self.kernel_size, x.shape[-1], self.features), jnp.float32,
         )
         bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+        if x.dtype == jnp.uint8:
+            if not self.out_taps:
+                raise ValueError("uint8 input is only taken by the out_taps layer")
+            return u8_conv_relu(x, kernel, bias, self.stride)  # scaled by 1/255, ReLU applied
         return conv_valid_dot(x, kernel, self.stride, self.im2col, self.out_taps) + bias
 
 
@@ -174,9 +271,13 @@ class NatureTorso(nn.Module):
         impl = self.conv_impl or default_conv_impl()
         if impl not in CONV_IMPLS:
             raise ValueError(f"conv_impl must be one of {CONV_IMPLS}, got {impl!r}")
-        if x.dtype == jnp.uint8:
+        # impl "dot" takes uint8 frames straight into its first layer (u8_conv_relu:
+        # scaling, space-to-depth, conv, bias and ReLU with a hand-written backward).
+        fused_first = impl == "dot" and x.dtype == jnp.uint8
+        if x.dtype == jnp.uint8 and not fused_first:
             x = x.astype(jnp.float32) / 255.0
-        x = x.astype(jnp.float32)
+        if not fused_first:
+            x = x.astype(jnp.float32)
         for i, (f, k, s) in enumerate(((32, 8, 4), (64, 4, 2), (64, 3, 1))):
             if impl == "lax":
                 conv = nn.Conv(f, (k, k), strides=(s, s), padding="VALID", name=f"Conv_{i}")
@@ -184,7 +285,7 @@ class NatureTorso(nn.Module):
                 # The first layer (O = 32) as one output-taps dot: see conv_valid_dot.
                 conv = DotConv(f, (k, k), s, im2col=impl == "im2col", out_taps=impl == "dot" and i == 0,
                                name=f"Conv_{i}")
-            x = nn.relu(conv(x))
+            x = conv(x) if (fused_first and i == 0) else nn.relu(conv(x))
         return x.reshape((x.shape[0], -1))  # [B, 7*7*64 = 3136]
 
 
