@@ -3,7 +3,8 @@
 N = 256 envs, one jitted ``lax.scan`` of 16 steps, random actions, ``michigan``,
 first-person pixels; best of ``--repeats`` timed calls after a warm-up. The
 stepped rows use ``env_speed.jax_steps_per_second``; the renderer row draws
-the start poses (shifted a little each step) in the same scan layout.
+the start poses (shifted a little each step) in the same scan layout, XOR-ing
+every frame into a carried image so that no pixel can be optimised away.
 
     python benchmarks/env_breakdown.py [--repeats 3]
 """
@@ -33,10 +34,13 @@ def render_frames_per_second(repeats: int) -> float:
 
     @jax.jit
     def run(xy, heading):
-        def body(shift, _):
+        # Every pixel feeds the carried XOR, so XLA cannot drop any of the rendering.
+        def body(carry, _):
+            shift, acc = carry
             img = jax.vmap(renderer.first_person)(xy + shift, heading)
-            return shift + 0.1, img[:, 0, 0, 0].sum()
-        return jax.lax.scan(body, jnp.zeros(2), None, length=T)[1]
+            return (shift + 0.1, acc ^ img), None
+        acc = jnp.zeros((N, 84, 84, 3), jnp.uint8)
+        return jax.lax.scan(body, (jnp.zeros(2), acc), None, length=T)[0][1]
 
     jax.block_until_ready(run(xy, heading))
     best = np.inf

@@ -7,12 +7,14 @@ timed ``--repeats`` times after a warm-up call; the best time is reported
 (the machine may be shared). CarRacing-v3 (Box2D, 96x96 RGB): one env, and two
 ``AsyncVectorEnv`` workers, random continuous actions.
 
-    python benchmarks/env_speed.py [--repeats 3] [--carracing-steps 300]
+    python benchmarks/env_speed.py [--repeats 3] [--carracing-steps 1000]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import platform
 import time
 
 import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
@@ -86,10 +88,13 @@ def main(argv=None) -> None:
     """Parse arguments, run all measurements and print a Markdown table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--carracing-steps", type=int, default=300)
+    ap.add_argument("--carracing-steps", type=int, default=1000,
+                    help="CarRacing steps per measurement (300 gave 263-340 steps/s across runs)")
     ap.add_argument("--skip-carracing", action="store_true")
     args = ap.parse_args(argv)
-
+    print(f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}  {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}", flush=True)
     rows = []
     for obs_type in ("pixels", "state"):
         for n in (1, 16, 256):

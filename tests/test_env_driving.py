@@ -278,3 +278,29 @@ def test_import_prints_nothing():
     out = subprocess.run([sys.executable, "-c", "import rararl_jax.env"], capture_output=True, text=True)
     assert out.returncode == 0
     assert out.stdout == "" and "warp" not in out.stderr, (out.stdout, out.stderr)
+
+
+def test_pixel_auto_reset_vmapped_equals_one_by_one():
+    """The batched frame-stack push (restart select only in steps where an env
+    restarts) gives the same stacks as stepping each env on its own, for no,
+    some and all envs restarting, and under a nested vmap."""
+    env = AutoReset(make_env("oval", obs_type="pixels"))
+    n = 4
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(12), n))
+    vstep, step1 = jax.jit(jax.vmap(env.step)), jax.jit(env.step)
+    nested = jax.jit(jax.vmap(jax.vmap(env.step)))
+    unstack = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+    for done in ([0, 0, 0, 0], [1, 0, 0, 1], [1, 1, 1, 1], [0, 0, 0, 0]):
+        state = state.replace(done=jnp.asarray(done, jnp.float32))
+        action = jnp.arange(n, dtype=jnp.int32) + 1
+        batched = vstep(state, action)
+        for i in range(n):
+            one = step1(unstack(state, i), action[i])
+            np.testing.assert_array_equal(batched.obs[i], one.obs)
+            assert float(batched.info["first"][i]) == float(done[i])
+        grid = nested(jax.tree.map(lambda x: x.reshape(2, 2, *x.shape[1:]), state), action.reshape(2, 2))
+        np.testing.assert_array_equal(grid.obs.reshape(batched.obs.shape), batched.obs)
+        restarted = np.asarray(done, bool)
+        tiled = np.tile(np.asarray(batched.obs[..., 9:]), (1, 1, 1, 4))
+        np.testing.assert_array_equal(np.asarray(batched.obs)[restarted], tiled[restarted])
+        state = batched

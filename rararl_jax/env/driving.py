@@ -220,19 +220,20 @@ class DrivingEnv(brax_base.Env):
         """The next pixel stack: ``stack`` shifted by one frame plus the frame of
         ``es``, or that frame repeated four times where ``do_reset`` is set.
 
-        Written for XLA:CPU (measured, N = 256 envs: 11k -> ~30k env steps/s):
-        the renderer's uint8 colour-index image is materialised once and both
-        RGB gathers read it, so the colour gathers fuse into the one pass that
-        writes the stack. Selecting between a shifted stack and a tiled RGB
-        frame, or returning the RGB frame as a second output, makes XLA
-        materialise the [N, 84, 84, 3] frame first, which runs ~4x slower.
+        Written for XLA:CPU (N = 256 envs, AutoReset: 11k -> ~37k env steps/s):
+        the renderer returns a uint8 colour-index image and the RGB colour
+        gathers fuse into the one pass that writes the stack. Selecting between
+        a shifted stack and a tiled RGB frame, or returning the RGB frame as a
+        second output, made XLA materialise the [N, 84, 84, 3] frame first
+        (~4x slower); the per-env restart select inside that pass still cost
+        ~30%, so under ``vmap`` it only runs in steps where some env restarts
+        (see :func:`_stack_pusher`).
         """
         r = self.renderer
-        idx = jax.lax.optimization_barrier(r.index(self.view, es.car.xy, es.car.heading))
-        older = stack[..., 3:]
-        if do_reset is not None:
-            older = jnp.where(do_reset, r.colours(idx, repeat=3), older)
-        return jnp.concatenate([older, r.colours(idx)], axis=-1)
+        idx = r.index(self.view, es.car.xy, es.car.heading)
+        if do_reset is None:
+            return _shift_in(r, stack, idx)
+        return _stack_pusher(r)(stack, idx, jnp.asarray(do_reset, bool))
 
     def _random_start(self, key) -> EnvState:
         """Random start: uniform s, near the centre, nearly aligned, moderate speed."""
@@ -314,6 +315,43 @@ class DrivingEnv(brax_base.Env):
         info.update(first=first, terminated=terminated, truncated=truncated, rng=key)
         return state.replace(pipeline_state=new, obs=obs, reward=metrics["reward"], done=done,
                              metrics=metrics, info=info)
+
+
+def _shift_in(r: render_lib.Renderer, stack, idx):
+    """``stack`` [..., 84, 84, 12] with its oldest frame dropped and the colours of ``idx`` appended."""
+    return jnp.concatenate([stack[..., 3:], r.colours(idx)], axis=-1)
+
+
+@functools.lru_cache(maxsize=8)
+def _stack_pusher(r: render_lib.Renderer):
+    """``push(stack, idx, restart)``: :func:`_shift_in`, or the colours of ``idx``
+    repeated four times where ``restart`` is set (a new episode's stack).
+
+    A ``custom_vmap`` function: batched over envs it runs the plain shift for
+    all envs when none restarts and the per-env select only in steps where one
+    does (with 256 envs and 1000-step episodes, about one step in four), because
+    computing both sides of the select for every pixel was the slow part. Same
+    result as the per-env ``jnp.where``; nested ``vmap`` falls back to it.
+    """
+
+    def restart_where(stack, idx, restart):
+        sel = restart.reshape(restart.shape + (1,) * (stack.ndim - restart.ndim))
+        older = jnp.where(sel, r.colours(idx, repeat=3), stack[..., 3:])
+        return jnp.concatenate([older, r.colours(idx)], axis=-1)
+
+    @jax.custom_batching.custom_vmap
+    def push(stack, idx, restart):
+        return restart_where(stack, idx, restart)
+
+    @push.def_vmap
+    def _push_batched(axis_size, in_batched, stack, idx, restart):
+        stack, idx, restart = (x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
+                               for x, b in zip((stack, idx, restart), in_batched))
+        out = jax.lax.cond(jnp.any(restart), restart_where, lambda s, i, _: _shift_in(r, s, i),
+                           stack, idx, restart)
+        return out, True
+
+    return push
 
 
 class AutoReset(brax_base.Wrapper):
