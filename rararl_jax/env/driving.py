@@ -364,7 +364,8 @@ class AutoReset(brax_base.Wrapper):
     is therefore visible (for bootstrapping truncated episodes). Branch-free:
     for a DrivingEnv both the stepped and the reset car are computed and
     selected before rendering (one render per step); for any other env both
-    full states are computed and tree-selected.
+    full states are computed and tree-selected. Under ``vmap`` the pixel
+    stack's restart select only runs in steps where some env restarts.
     """
 
     def step(self, state: brax_base.State, action) -> brax_base.State:
