@@ -329,9 +329,10 @@ def _stack_pusher(r: render_lib.Renderer):
 
     A ``custom_vmap`` function: batched over envs it runs the plain shift for
     all envs when none restarts and the per-env select only in steps where one
-    does (with 256 envs and 1000-step episodes, about one step in four), because
-    computing both sides of the select for every pixel was the slow part. Same
-    result as the per-env ``jnp.where``; nested ``vmap`` falls back to it.
+    does (with 256 envs and 1000-step episodes, about one step in four),
+    because computing both sides of the select for every pixel was the slow
+    part. Nested ``vmap`` (e.g. seeds x envs) flattens the batch axes into one,
+    so the same holds there. Same result as a per-env ``jnp.where``.
     """
 
     def restart_where(stack, idx, restart):
@@ -340,16 +341,27 @@ def _stack_pusher(r: render_lib.Renderer):
         return jnp.concatenate([older, r.colours(idx)], axis=-1)
 
     @jax.custom_batching.custom_vmap
+    def push_batch(stack, idx, restart):  # a leading batch axis on all three
+        return jax.lax.cond(jnp.any(restart), restart_where, lambda s, i, _: _shift_in(r, s, i),
+                            stack, idx, restart)
+
+    def _broadcast(axis_size, in_batched, args):
+        return [x if b else jnp.broadcast_to(x, (axis_size, *x.shape)) for x, b in zip(args, in_batched)]
+
+    @push_batch.def_vmap
+    def _push_batch_batched(axis_size, in_batched, *args):
+        # Batched again (vmap of vmap): one batch of axis_size * inner envs.
+        args = _broadcast(axis_size, in_batched, args)
+        out = push_batch(*(x.reshape(-1, *x.shape[2:]) for x in args))
+        return out.reshape(axis_size, -1, *out.shape[1:]), True
+
+    @jax.custom_batching.custom_vmap
     def push(stack, idx, restart):
         return restart_where(stack, idx, restart)
 
     @push.def_vmap
-    def _push_batched(axis_size, in_batched, stack, idx, restart):
-        stack, idx, restart = (x if b else jnp.broadcast_to(x, (axis_size, *x.shape))
-                               for x, b in zip((stack, idx, restart), in_batched))
-        out = jax.lax.cond(jnp.any(restart), restart_where, lambda s, i, _: _shift_in(r, s, i),
-                           stack, idx, restart)
-        return out, True
+    def _push_batched(axis_size, in_batched, *args):
+        return push_batch(*_broadcast(axis_size, in_batched, args)), True
 
     return push
 
