@@ -235,3 +235,23 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     assert train_main(["--resume", "--out", str(out), "--max-chunks", "1"]) == 0
     rows = read_metrics(out)
     assert len(rows) == done + 1 and rows[-1]["chunk"] == done + 1
+
+
+def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
+    """The pixel trainer writes ``env.frame(state)`` (the stack's last three
+    channels) into the replay: after a chunk, each env's newest replay frame
+    is the frame before the last step, i.e. channels 6:9 of the final stack
+    (for envs whose last step did not restart the episode)."""
+    from rararl_jax.train import make_train
+
+    cfg = load_config("bsdqnadvriskaverse", "smoke", ["env.obs_type=pixels", "train.chunk_steps=16"])
+    fns = make_train(cfg)
+    state, metrics = jax.jit(fns.train_chunk)(fns.init(jax.random.key(0)))
+    obs = np.asarray(state.env_state.obs)
+    assert obs.shape == (cfg.env.num_envs, 84, 84, 12) and obs.dtype == np.uint8
+    newest = np.asarray(state.replay.frames)[:, (int(state.replay.pos) - 1) % state.replay.frames.shape[1]]
+    kept = np.asarray(state.env_state.info["first"]) == 0
+    assert kept.any()
+    np.testing.assert_array_equal(newest[kept], obs[kept][..., 6:9])
+    updated = np.asarray(metrics.protagonist_updated) > 0
+    assert np.isfinite(np.asarray(metrics.protagonist_loss)[updated]).all()
