@@ -129,7 +129,7 @@ def _taps_matrix(kernel: jax.Array, s: int) -> jax.Array:
     return k.transpose(2, 0, 1, 3).reshape(s * s * c, th * tw * o)
 
 
-def _u8_conv_relu_parts(obs, kernel, bias, stride):
+def _u8_conv_relu_forward(obs, kernel, bias, stride):
     b, h, w, _ = obs.shape
     kh, kw, _, o = kernel.shape
     oh, ow = (h - kh) // stride + 1, (w - kw) // stride + 1
@@ -140,7 +140,7 @@ def _u8_conv_relu_parts(obs, kernel, bias, stride):
     pre = bias
     for t, (i, j) in enumerate((i, j) for i in range(th) for j in range(tw)):
         pre = pre + y[:, i : i + oh, j : j + ow, t, :]
-    return jax.nn.relu(pre), x
+    return jax.nn.relu(pre)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
@@ -153,8 +153,8 @@ def u8_conv_relu(obs: jax.Array, kernel: jax.Array, bias: jax.Array, stride: int
     outputs summed. The hand-written backward keeps the ReLU output as its
     residual, so the pre-activation is not recomputed, takes the bias gradient
     from the masked output gradient as a dot with ones, and computes the
-    kernel gradient as one plain dot ``x^T dY``; the uint8 input has no
-    gradient. Plain autodiff of the same forward recomputed the four-tap sum
+    kernel gradient as one plain dot ``x^T dY`` with ``x^T`` rebuilt from the
+    uint8 frames (the residual); the uint8 input has no gradient. Plain autodiff of the same forward recomputed the four-tap sum
     inside a slow reduction for the bias gradient (about 3.4 ms of a 27 ms
     forward+backward at batch 32).
 
@@ -167,12 +167,12 @@ def u8_conv_relu(obs: jax.Array, kernel: jax.Array, bias: jax.Array, stride: int
     Returns:
       float32 [B, (H - kh) // stride + 1, (W - kw) // stride + 1, O].
     """
-    return _u8_conv_relu_parts(obs, kernel, bias, stride)[0]
+    return _u8_conv_relu_forward(obs, kernel, bias, stride)
 
 
 def _u8_conv_relu_fwd(obs, kernel, bias, stride):
-    out, _ = _u8_conv_relu_parts(obs, kernel, bias, stride)
-    return out, (obs, out, kernel)
+    out = _u8_conv_relu_forward(obs, kernel, bias, stride)
+    return out, (obs, out, kernel)  # the uint8 frames, not the 4x larger float x
 
 
 def _u8_conv_relu_bwd(stride, res, dout):
