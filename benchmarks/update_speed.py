@@ -43,77 +43,56 @@ def _time(fn, iters: int, reps: int) -> float:
     return best
 
 
-def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: str | None = None) -> float:
+def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: str | None = None,
+              scan_steps: int = 0) -> float:
+    """Updates/s of one (or two, one after the other) agents' jitted update.
+
+    ``scan_steps = 0``: one update per jitted call, called from a Python loop.
+    ``scan_steps > 0``: that many updates per jitted call inside one
+    ``lax.scan``, as the trainer runs them; every scan step gets its own batch
+    (a scanned-over stack of different batches), so nothing is loop-invariant
+    for XLA to hoist, and the scan allocates its working buffers once per call
+    rather than once per update.
+    """
+    lead = (scan_steps,) if scan_steps else ()
     if pixels:
         net = EnsembleQNetwork(K, A, torso="nature", conv_impl=conv_impl)
-        obs = jax.random.randint(jax.random.key(0), (B, 84, 84, 12), 0, 256).astype(jnp.uint8)
+        obs = jax.random.randint(jax.random.key(0), (*lead, B, 84, 84, 12), 0, 256).astype(jnp.uint8)
     else:
         net = EnsembleQNetwork(K, A, torso="mlp")
-        obs = jax.random.normal(jax.random.key(0), (B, STATE_DIM))
+        obs = jax.random.normal(jax.random.key(0), (*lead, B, STATE_DIM))
     opt = make_optimizer(1e-4)
-    agents = [init_agent(jax.random.key(i + 1), net, obs[:1], opt) for i in range(2 if two_agents else 1)]
-    batch = Transition(obs=obs, action=jnp.arange(B, dtype=jnp.int32) % A, ret=jnp.ones(B),
-                       discount=jnp.full(B, 0.99), next_obs=obs[::-1], done=jnp.zeros(B, bool))
-
+    sample = obs[(0,) * len(lead)][:1]
+    agents = [init_agent(jax.random.key(i + 1), net, sample, opt) for i in range(2 if two_agents else 1)]
     # The batch is an argument, not a closed-over constant: as a constant XLA would
     # fold the input preprocessing (uint8 -> float, space-to-depth) into the program
     # at compile time, which a trainer sampling from replay never gets.
-    def step(agents, batch, key):
-        out = []
-        for ag, k in zip(agents, jax.random.split(key, len(agents))):
-            ag, _ = update(ag, batch, bootstrap_mask(k, B, K, 1.0, 5), net.apply, opt)
-            out.append(ag)
-        return out
+    next_obs = jnp.roll(obs, 1, axis=0) if scan_steps else obs[::-1]
+    data = Transition(obs=obs, action=jnp.broadcast_to(jnp.arange(B, dtype=jnp.int32) % A, (*lead, B)),
+                      ret=jnp.ones((*lead, B)), discount=jnp.full((*lead, B), 0.99), next_obs=next_obs,
+                      done=jnp.zeros((*lead, B), bool))
+
+    def update_all(agents, batch, key):
+        return [update(ag, batch, bootstrap_mask(k, B, K, 1.0, 5), net.apply, opt)[0]
+                for ag, k in zip(agents, jax.random.split(key, len(agents)))]
+
+    def step(agents, data, key):
+        if not scan_steps:
+            return update_all(agents, data, key)
+        body = lambda agents, xs: (update_all(agents, *xs), None)  # noqa: E731
+        return jax.lax.scan(body, agents, (data, jax.random.split(key, scan_steps)))[0]
 
     step = jax.jit(step, donate_argnums=0)
     state = {"agents": agents, "key": jax.random.key(9)}
 
     def run():
         state["key"], k = jax.random.split(state["key"])
-        state["agents"] = step(state["agents"], batch, k)
+        state["agents"] = step(state["agents"], data, k)
         jax.block_until_ready(state["agents"])
 
-    return _time(run, iters, reps)
-
-
-def _jax_scan_case(pixels: bool, two_agents: bool, iters: int, reps: int, steps: int = 8) -> float:
-    """Updates/s with ``steps`` updates per jitted call, inside one ``lax.scan``, as the trainer runs them.
-
-    Every scan step gets its own batch (a scanned-over stack of ``steps``
-    different batches), so nothing is loop-invariant for XLA to hoist. Unlike
-    a Python loop of jitted calls, the scan allocates its working buffers once
-    per call rather than once per update.
-    """
-    if pixels:
-        net = EnsembleQNetwork(K, A, torso="nature")
-        obs = jax.random.randint(jax.random.key(0), (steps, B, 84, 84, 12), 0, 256).astype(jnp.uint8)
-    else:
-        net = EnsembleQNetwork(K, A, torso="mlp")
-        obs = jax.random.normal(jax.random.key(0), (steps, B, STATE_DIM))
-    opt = make_optimizer(1e-4)
-    agents = [init_agent(jax.random.key(i + 1), net, obs[0, :1], opt) for i in range(2 if two_agents else 1)]
-    act = jnp.broadcast_to(jnp.arange(B, dtype=jnp.int32) % A, (steps, B))
-    batches = Transition(obs=obs, action=act, ret=jnp.ones((steps, B)), discount=jnp.full((steps, B), 0.99),
-                         next_obs=jnp.roll(obs, 1, axis=0), done=jnp.zeros((steps, B), bool))
-
-    def step(agents, batches, key):
-        def body(agents, xs):
-            batch, k = xs
-            out = []
-            for ag, kk in zip(agents, jax.random.split(k, len(agents))):
-                out.append(update(ag, batch, bootstrap_mask(kk, B, K, 1.0, 5), net.apply, opt)[0])
-            return out, None
-        return jax.lax.scan(body, agents, (batches, jax.random.split(key, steps)))[0]
-
-    step = jax.jit(step, donate_argnums=0)
-    state = {"agents": agents, "key": jax.random.key(9)}
-
-    def run():
-        state["key"], k = jax.random.split(state["key"])
-        state["agents"] = step(state["agents"], batches, k)
-        jax.block_until_ready(state["agents"])
-
-    return steps * _time(run, max(1, iters // steps), reps)
+    if not scan_steps:
+        return _time(run, iters, reps)
+    return scan_steps * _time(run, max(1, iters // scan_steps), reps)
 
 
 def _torch_cases(iters: int, reps: int, compile_: bool, threads: int) -> dict[str, float]:
@@ -211,7 +190,7 @@ def main() -> None:
             extra = f"  (each call updates both agents: {2 * ups:.1f} agent-updates/s)" if two else ""
             print(f"{name:32s} {ups:8.1f} updates/s{extra}", flush=True)
     for pixels, two in ((True, False), (True, True), (False, False), (False, True)):
-        ups = _jax_scan_case(pixels, two, args.iters, args.reps)
+        ups = _jax_case(pixels, two, args.iters, args.reps, scan_steps=8)
         name = f"jax {'pixels' if pixels else 'state'} {'2 agents' if two else '1 agent'} scan"
         rows.append((name, ups))
         extra = f"  (each step updates both agents: {2 * ups:.1f} agent-updates/s)" if two else ""

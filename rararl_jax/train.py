@@ -180,7 +180,7 @@ def make_train(config: Config, *, max_traces: int = 1) -> TrainFns:
     xi, m, n = cfg.schedule.xi, cfg.schedule.m, cfg.schedule.n
 
     probe = jax.eval_shape(env.reset, jax.random.key(0))
-    frame_spec = jax.eval_shape(lambda k: env.frame(env.reset(k)), jax.random.key(0))
+    frame_spec = jax.eval_shape(env.frame, probe)
     pixels = cfg.env.obs_type == "pixels"
     stack = probe.obs.shape[-1] // frame_spec.shape[-1] if pixels else 1
     buffer = replay_lib.make_replay(

@@ -47,6 +47,45 @@ def _matmul_bwd(res, dy):
 _matmul.defvjp(_matmul_fwd, _matmul_bwd)
 
 
+def _space_to_depth(x: jax.Array, s: int, rows: int, cols: int) -> jax.Array:
+    """``[B, H, W, C] -> [B, rows, cols, s*s*C]``: non-overlapping s x s blocks as channels."""
+    b, c = x.shape[0], x.shape[-1]
+    x = x[:, : rows * s, : cols * s, :]
+    return x.reshape(b, rows, s, cols, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, rows, cols, s * s * c)
+
+
+def _space_to_depth_t(obs: jax.Array, s: int, rows: int, cols: int) -> jax.Array:
+    """float32 ``[s*s*C, B*rows*cols]``: :func:`_space_to_depth` of uint8 frames, scaled and transposed."""
+    b, c = obs.shape[0], obs.shape[-1]
+    x = obs[:, : rows * s, : cols * s, :].reshape(b, rows, s, cols, s, c).transpose(2, 4, 5, 0, 1, 3)
+    return x.reshape(s * s * c, b * rows * cols).astype(jnp.float32) / 255.0
+
+
+def _kernel_space_to_depth(kernel: jax.Array, s: int) -> jax.Array:
+    """``[kh, kw, C, O] -> [kh/s, kw/s, s*s*C, O]``: the kernel of the stride-1 conv on space-to-depth input."""
+    kh, kw, c, o = kernel.shape
+    th, tw = kh // s, kw // s
+    return kernel.reshape(th, s, tw, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(th, tw, s * s * c, o)
+
+
+def _taps_matrix(kernel: jax.Array, s: int) -> jax.Array:
+    """``[kh, kw, C, O]`` kernel -> ``[s*s*C, taps*O]``: every tap's space-to-depth matrix side by side."""
+    k = _kernel_space_to_depth(kernel, s)
+    th, tw, cc, o = k.shape
+    return k.transpose(2, 0, 1, 3).reshape(cc, th * tw * o)
+
+
+def _sum_shifted_taps(y: jax.Array, oh: int, ow: int, init=None) -> jax.Array:
+    """``sum_t y[:, i_t : i_t + oh, j_t : j_t + ow, t]`` over the taps (row-major) of
+    an output-taps product ``y`` [B, H', W', taps, O], starting from ``init``."""
+    th, tw = y.shape[1] - oh + 1, y.shape[2] - ow + 1
+    out = init
+    for t, (i, j) in enumerate((i, j) for i in range(th) for j in range(tw)):
+        part = y[:, i : i + oh, j : j + ow, t, :]
+        out = part if out is None else out + part
+    return out
+
+
 def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = False,
                    out_taps: bool = False) -> jax.Array:
     """VALID NHWC/HWIO convolution written without any convolution HLO.
@@ -75,28 +114,23 @@ def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = 
     Returns:
       float [B, (H - kh) // s + 1, (W - kw) // s + 1, O].
     """
-    kh, kw, c, o = kernel.shape
+    kh, kw, _, o = kernel.shape
     s = stride
     if kh % s or kw % s:
         raise ValueError(f"kernel {kh}x{kw} is not a multiple of stride {s}")
-    b, h, w, _ = x.shape
+    _, h, w, _ = x.shape
     oh, ow = (h - kh) // s + 1, (w - kw) // s + 1
     th, tw = kh // s, kw // s  # kernel taps after space-to-depth
-    if s > 1:
-        hh, ww = oh - 1 + th, ow - 1 + tw  # space-to-depth rows/cols read
-        x = x[:, : hh * s, : ww * s, :]
-        x = x.reshape(b, hh, s, ww, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, hh, ww, s * s * c)
-        kernel = kernel.reshape(th, s, tw, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(th, tw, s * s * c, o)
-    taps = [(i, j) for i in range(th) for j in range(tw)]
     if out_taps:
+        if s > 1:
+            x = _space_to_depth(x, s, oh - 1 + th, ow - 1 + tw)
         b, hh, ww, cc = x.shape
-        k_all = kernel.transpose(2, 0, 1, 3).reshape(cc, th * tw * o)  # [C', taps * O]
-        y = _matmul(x.reshape(-1, cc), k_all).reshape(b, hh, ww, th * tw, o)
-        out = None
-        for t, (i, j) in enumerate(taps):
-            part = y[:, i : i + oh, j : j + ow, t, :]
-            out = part if out is None else out + part
-        return out
+        y = _matmul(x.reshape(-1, cc), _taps_matrix(kernel, s)).reshape(b, hh, ww, th * tw, o)
+        return _sum_shifted_taps(y, oh, ow)
+    if s > 1:
+        x = _space_to_depth(x, s, oh - 1 + th, ow - 1 + tw)  # the rows/cols the conv reads
+        kernel = _kernel_space_to_depth(kernel, s)
+    taps = [(i, j) for i in range(th) for j in range(tw)]
     if im2col:
         patches = jnp.concatenate([x[:, i : i + oh, j : j + ow, :] for i, j in taps], axis=-1)
         return jnp.dot(patches, kernel.reshape(-1, o))
@@ -107,28 +141,6 @@ def conv_valid_dot(x: jax.Array, kernel: jax.Array, stride: int, im2col: bool = 
     return out
 
 
-def _space_to_depth(x: jax.Array, s: int, rows: int, cols: int) -> jax.Array:
-    """``[B, H, W, C] -> [B, rows, cols, s*s*C]``: non-overlapping s x s blocks as channels."""
-    b, c = x.shape[0], x.shape[-1]
-    x = x[:, : rows * s, : cols * s, :]
-    return x.reshape(b, rows, s, cols, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(b, rows, cols, s * s * c)
-
-
-def _space_to_depth_t(obs: jax.Array, s: int, rows: int, cols: int) -> jax.Array:
-    """float32 ``[s*s*C, B*rows*cols]``: :func:`_space_to_depth` of uint8 frames, scaled and transposed."""
-    b, c = obs.shape[0], obs.shape[-1]
-    x = obs[:, : rows * s, : cols * s, :].reshape(b, rows, s, cols, s, c).transpose(2, 4, 5, 0, 1, 3)
-    return x.reshape(s * s * c, b * rows * cols).astype(jnp.float32) / 255.0
-
-
-def _taps_matrix(kernel: jax.Array, s: int) -> jax.Array:
-    """``[kh, kw, C, O]`` kernel -> ``[s*s*C, taps*O]``: every tap's space-to-depth matrix side by side."""
-    kh, kw, c, o = kernel.shape
-    th, tw = kh // s, kw // s
-    k = kernel.reshape(th, s, tw, s, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(th, tw, s * s * c, o)
-    return k.transpose(2, 0, 1, 3).reshape(s * s * c, th * tw * o)
-
-
 def _u8_conv_relu_forward(obs, kernel, bias, stride):
     b, h, w, _ = obs.shape
     kh, kw, _, o = kernel.shape
@@ -137,10 +149,7 @@ def _u8_conv_relu_forward(obs, kernel, bias, stride):
     x = _space_to_depth(obs, stride, oh - 1 + th, ow - 1 + tw).astype(jnp.float32) / 255.0
     x = x.reshape(-1, x.shape[-1])  # [B*H'*W', s*s*C]
     y = jnp.dot(x, _taps_matrix(kernel, stride)).reshape(b, oh - 1 + th, ow - 1 + tw, th * tw, o)
-    pre = bias
-    for t, (i, j) in enumerate((i, j) for i in range(th) for j in range(tw)):
-        pre = pre + y[:, i : i + oh, j : j + ow, t, :]
-    return jax.nn.relu(pre)
+    return jax.nn.relu(_sum_shifted_taps(y, oh, ow, init=bias))
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
