@@ -1,6 +1,7 @@
 """Tests for rararl_jax.agent.network.EnsembleQNetwork."""
 
 import jax
+import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -142,3 +143,46 @@ def test_u8_conv_relu_matches_lax_conv_and_its_grads():
     g_out = jax.jit(jax.grad(lambda w, b: jnp.sum(cot * u8_conv_relu(x, w, b, 4)), argnums=(0, 1)))(w, b)
     for a, g in zip(g_want, g_out):
         np.testing.assert_allclose(np.asarray(g), np.asarray(a), rtol=1e-4, atol=1e-4)
+
+
+def _has_cond(jaxpr) -> bool:
+    """Whether a ``cond`` primitive appears anywhere in a (closed) jaxpr."""
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cond":
+            return True
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            if _has_cond(sub):
+                return True
+    return False
+
+
+def test_u8_conv_relu_under_vmap_keeps_its_materialising_cond():
+    # The first layer's output goes through a conditional so that XLA writes it
+    # once (network._materialised). Under vmap (a seed sweep batches params and
+    # frames) its predicate must stay unbatched: a batched one turns the cond
+    # into a select of both branches. Values and grads equal the per-item ones.
+    from rararl_jax.agent.network import _materialised, u8_conv_relu
+
+    x = jax.random.randint(jax.random.key(12), (2, 3, 2, 24, 28, 3), 0, 256).astype(jnp.uint8)
+    w = jax.random.normal(jax.random.key(13), (2, 8, 8, 3, 5))
+    b = jax.random.normal(jax.random.key(14), (2, 5))
+    layer = lambda x, w, b: u8_conv_relu(x, w, b, 4)  # noqa: E731
+    per_seed = jax.vmap(layer)  # params and frames batched over seeds
+    nested = jax.vmap(jax.vmap(layer, in_axes=(0, None, None)))  # seeds x env sets
+    assert _has_cond(jax.make_jaxpr(layer)(x[0, 0], w[0], b[0]).jaxpr)
+    assert _has_cond(jax.make_jaxpr(per_seed)(x[:, 0], w, b).jaxpr)
+    assert _has_cond(jax.make_jaxpr(nested)(x, w, b).jaxpr)
+    got = jax.jit(nested)(x, w, b)
+    for i in range(2):
+        for j in range(3):
+            np.testing.assert_allclose(np.asarray(got[i, j]), np.asarray(layer(x[i, j], w[i], b[i])),
+                                       rtol=1e-5, atol=1e-6)
+    loss = lambda w, b, x: jnp.sum(jnp.sin(layer(x, w, b)))  # noqa: E731
+    g = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1))))(w, b, x[:, 0])
+    for i in range(2):
+        for a, want in zip(g, jax.grad(loss, argnums=(0, 1))(w[i], b[i], x[i, 0])):
+            np.testing.assert_allclose(np.asarray(a[i]), np.asarray(want), rtol=1e-4, atol=1e-5)
+    # The helper itself: a broadcast (unbatched) argument mixed with a batched one.
+    y, c = jnp.arange(6.0).reshape(2, 3), jnp.ones(3)
+    out = jax.vmap(lambda y: _materialised(lambda y, c: y * c + 1, y, c))(y)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(y * c + 1))

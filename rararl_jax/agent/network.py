@@ -13,7 +13,7 @@ Output axis order: ``[batch, head, action]``.
 from __future__ import annotations
 
 import functools
-from typing import Sequence
+from typing import Callable, Sequence
 
 import chex
 import flax.linen as nn
@@ -149,7 +149,34 @@ def _u8_conv_relu_forward(obs, kernel, bias, stride):
     x = _space_to_depth(obs, stride, oh - 1 + th, ow - 1 + tw).astype(jnp.float32) / 255.0
     x = x.reshape(-1, x.shape[-1])  # [B*H'*W', s*s*C]
     y = jnp.dot(x, _taps_matrix(kernel, stride)).reshape(b, oh - 1 + th, ow - 1 + tw, th * tw, o)
-    return jax.nn.relu(_sum_shifted_taps(y, oh, ow, init=bias))
+    return _materialised(lambda y, bias: jax.nn.relu(_sum_shifted_taps(y, oh, ow, init=bias)), y, bias)
+
+
+def _materialised(f: Callable[..., jax.Array], *args: jax.Array) -> jax.Array:
+    """``f(*args)``, written to memory once instead of fused into each consumer.
+
+    XLA:CPU fuses a cheap elementwise producer into every consumer, so a value
+    read by several fusions (here the first layer's four-tap sum, read by each
+    of the next layer's tap slices and by the backward's ReLU mask) is
+    recomputed in each of them. A conditional's branch is a separate
+    computation whose result is materialised: both branches are ``f``, and the
+    predicate (an element of the input compared with itself, opaque to XLA)
+    only keeps the conditional from being folded away. Under ``vmap`` the
+    predicate stays unbatched (``custom_vmap``), so the conditional is not
+    turned into a select of both branches; nested ``vmap`` recurses.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def run(*a):
+        first = jnp.ravel(a[0])[0]
+        return jax.lax.cond(first == first, f, f, *a)
+
+    @run.def_vmap
+    def _run_batched(axis_size, in_batched, *a):
+        a = [x if b else jnp.broadcast_to(x, (axis_size, *x.shape)) for x, b in zip(a, in_batched)]
+        return _materialised(jax.vmap(f), *a), True
+
+    return run(*args)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
