@@ -122,10 +122,11 @@ def test_dot_impl_has_no_convolution_hlo():
         EnsembleQNetwork(2, conv_impl="fft").init(jax.random.key(0), x)
 
 
-def test_u8_conv_relu_matches_lax_conv_and_its_grads():
+@pytest.mark.parametrize("hw,out_hw", [((24, 28), (5, 6)), ((28, 36), (6, 8))])  # odd / even output (2x2 blocks)
+def test_u8_conv_relu_matches_lax_conv_and_its_grads(hw, out_hw):
     from rararl_jax.agent.network import u8_conv_relu
 
-    x = jax.random.randint(jax.random.key(8), (2, 24, 28, 3), 0, 256).astype(jnp.uint8)
+    x = jax.random.randint(jax.random.key(8), (2, *hw, 3), 0, 256).astype(jnp.uint8)
     w = jax.random.normal(jax.random.key(9), (8, 8, 3, 5))
     b = jax.random.normal(jax.random.key(10), (5,))  # some outputs negative: the ReLU mask matters
 
@@ -135,7 +136,7 @@ def test_u8_conv_relu_matches_lax_conv_and_its_grads():
         return jax.nn.relu(y + b)
 
     out, want = jax.jit(u8_conv_relu, static_argnums=3)(x, w, b, 4), ref(w, b)
-    assert out.shape == want.shape == (2, 5, 6, 5)
+    assert out.shape == want.shape == (2, *out_hw, 5)
     assert 0 < float(jnp.mean(want > 0)) < 1
     np.testing.assert_allclose(np.asarray(out), np.asarray(want), rtol=1e-4, atol=1e-5)
     cot = jax.random.normal(jax.random.key(11), want.shape)

@@ -149,7 +149,13 @@ def _u8_conv_relu_forward(obs, kernel, bias, stride):
     x = _space_to_depth(obs, stride, oh - 1 + th, ow - 1 + tw).astype(jnp.float32) / 255.0
     x = x.reshape(-1, x.shape[-1])  # [B*H'*W', s*s*C]
     y = jnp.dot(x, _taps_matrix(kernel, stride)).reshape(b, oh - 1 + th, ow - 1 + tw, th * tw, o)
-    return _materialised(lambda y, bias: jax.nn.relu(_sum_shifted_taps(y, oh, ow, init=bias)), y, bias)
+    # Written once, in 2x2 blocks: the next Nature layer (stride 2) reads it as
+    # space-to-depth, so its tap slices become plain row slices of this buffer.
+    q = 2 if oh % 2 == 0 and ow % 2 == 0 else 1
+    z = _materialised(
+        lambda y, bias: _space_to_depth(jax.nn.relu(_sum_shifted_taps(y, oh, ow, init=bias)), q, oh // q, ow // q),
+        y, bias)  # [B, oh/q, ow/q, q*q*O]
+    return z.reshape(b, oh // q, ow // q, q, q, o).transpose(0, 1, 3, 2, 4, 5).reshape(b, oh, ow, o)
 
 
 def _materialised(f: Callable[..., jax.Array], *args: jax.Array) -> jax.Array:
