@@ -23,8 +23,9 @@ of each is printed as updates/s.
     python benchmarks/conv_in_loop.py [--n 4] [--reps 3] [--impls lax,dot,im2col]
                                       [--modes standalone,scan,scan_unroll,cond_scan,cond_scan_unroll]
 
-XLA flags are taken from ``XLA_FLAGS`` (``rararl_jax._xla`` adds its
-default); run the script once per flag setting to compare flags.
+Programs are compiled with ``rararl_jax.jit`` (the project's XLA:CPU options;
+``RARARL_NO_XLA_FLAGS=1`` or your own ``XLA_FLAGS`` replace them); run the
+script once per flag setting to compare flags.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import argparse
 import os
 import time
 
-import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
+import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
 import jax
 import jax.numpy as jnp
 
@@ -64,10 +65,10 @@ def _make(impl: str, mode: str, n: int):
 
     state = {"ag": agent, "key": jax.random.key(2)}
     if mode == "standalone":
-        f = jax.jit(one, donate_argnums=0)
+        f = rararl_jax.jit(one, donate_argnums=0)
         per = n
     elif mode in ("scan", "scan_unroll"):
-        f = jax.jit(lambda ag, key, batch: inner(ag, key, batch, unroll=(mode == "scan_unroll")),
+        f = rararl_jax.jit(lambda ag, key, batch: inner(ag, key, batch, unroll=(mode == "scan_unroll")),
                     donate_argnums=0)
         per = n
     elif mode in ("cond_scan", "cond_scan_unroll"):
@@ -80,7 +81,7 @@ def _make(impl: str, mode: str, n: int):
                 return a, None
             return jax.lax.scan(body, ag, (jax.random.split(key, OUTER), preds))[0], None
         preds = jnp.ones(OUTER, bool)
-        f0 = jax.jit(outer, donate_argnums=0)
+        f0 = rararl_jax.jit(outer, donate_argnums=0)
         f = lambda ag, key, batch: f0(ag, key, batch, preds)  # noqa: E731
         per = OUTER * n
     else:
@@ -103,7 +104,7 @@ def main() -> None:
     ap.add_argument("--impls", default="lax,dot,im2col")
     ap.add_argument("--modes", default="standalone,scan,scan_unroll,cond_scan,cond_scan_unroll")
     args = ap.parse_args()
-    print(f"jax {jax.__version__} {jax.default_backend()}  XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    print(f"jax {jax.__version__} {jax.default_backend()}  XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}")
     print(f"load average: {os.getloadavg()}")
     cases = {}
     for impl in args.impls.split(","):

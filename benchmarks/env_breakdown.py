@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
+import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +32,7 @@ def render_frames_per_second(repeats: int) -> float:
     state = jax.vmap(env.reset)(jax.random.split(jax.random.key(0), N))
     xy, heading = state.pipeline_state.car.xy, state.pipeline_state.car.heading
 
-    @jax.jit
+    @rararl_jax.jit
     def run(xy, heading):
         # Every pixel feeds the carried XOR, so XLA cannot drop any of the rendering.
         def body(carry, _):

@@ -17,7 +17,7 @@ import os
 import platform
 import time
 
-import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
+import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
 import jax
 import numpy as np
 
@@ -33,9 +33,9 @@ def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: 
     """Best-of-``repeats`` env steps/s of N vmapped envs in one jitted scan (``AutoReset`` unless told)."""
     env = make_env(track, obs_type=obs_type, view=view)
     env = AutoReset(env) if auto_reset else env
-    reset = jax.jit(jax.vmap(env.reset))
+    reset = rararl_jax.jit(jax.vmap(env.reset))
 
-    @jax.jit
+    @rararl_jax.jit
     def run(state, key):
         def body(state, k):
             a = jax.random.randint(k, (num_envs,), 0, env.action_size)
@@ -94,7 +94,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}  {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}", flush=True)
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}", flush=True)
     rows = []
     for obs_type in ("pixels", "state"):
         for n in (1, 16, 256):

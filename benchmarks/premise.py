@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import rararl_jax  # noqa: F401  (sets XLA flags)
+import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
 from rararl_jax.env import (EnvParams, make_env, random_policy, rollout, save_filmstrip, scripted_driver,
                             wall_seeker)
 
@@ -52,16 +52,16 @@ def sweep(episodes: int, steps: int = 1000):
             out.append(jnp.stack([cat.mean(), (cat > 0).mean(), jnp.abs(m["offset"]).max(1).mean()]))
         return jnp.stack(out)
 
-    res = jax.jit(jax.vmap(one, in_axes=(0, None)))(jnp.array(grid, jnp.float32), jax.random.key(1))
+    res = rararl_jax.jit(jax.vmap(one, in_axes=(0, None)))(jnp.array(grid, jnp.float32), jax.random.key(1))
     return grid, np.asarray(res)
 
 
 def figures():
     """The driver alone (first-person) and with one wall-seeker step after every 10 (top-down)."""
     env = make_env("michigan", obs_type="state")
-    frames, _ = jax.jit(lambda k: rollout(env, scripted_driver, k, 400))(jax.random.key(3))
+    frames, _ = rararl_jax.jit(lambda k: rollout(env, scripted_driver, k, 400))(jax.random.key(3))
     save_filmstrip(frames, "docs/img/env_filmstrip_driver.png", num_panels=8)
-    frames, m = jax.jit(lambda k: rollout(env, scripted_driver, k, 1000, perturber=wall_seeker,
+    frames, m = rararl_jax.jit(lambda k: rollout(env, scripted_driver, k, 1000, perturber=wall_seeker,
                                           view="top_down"))(jax.random.key(3))
     hits = np.flatnonzero(np.asarray(m["damage"]) > 0)
     # The 70 steps (7 s) up to just after the first wall hit, if there is one.

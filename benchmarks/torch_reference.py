@@ -39,6 +39,8 @@ import time
 from typing import Any
 
 import jax
+
+import rararl_jax
 import numpy as np
 import torch
 import torch.nn as tnn
@@ -248,7 +250,7 @@ class TorchTrainer:
         env = AutoReset(build_env(cfg))
         if self.pixels:
             env.env.renderer  # build the renderer outside any trace (see train_speed.py)
-        self._reset, self._step = jax.jit(env.reset), jax.jit(env.step)
+        self._reset, self._step = rararl_jax.jit(env.reset), rararl_jax.jit(env.step)
         keys = jax.random.split(jax.random.key(seed), n)
         self.states = [self._reset(k) for k in keys]
         got = [self._fetch(s) for s in self.states]

@@ -39,7 +39,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # torch_reference beside this file
 
-import rararl_jax  # noqa: F401,E402  (sets XLA flags before JAX initialises)
+import rararl_jax  # noqa: E402  (rararl_jax.jit: the project's XLA:CPU options)
 import jax  # noqa: E402
 
 from rararl_jax.config import load_config  # noqa: E402
@@ -81,11 +81,11 @@ def bench_jax(cfg, timed_chunks: int) -> dict:
         build_env(cfg).renderer
     fns = make_train(cfg)
     t0 = time.perf_counter()
-    state = jax.jit(fns.init)(jax.random.key(cfg.seed))
+    state = rararl_jax.jit(fns.init)(jax.random.key(cfg.seed))
     jax.block_until_ready(state)
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    chunk = jax.jit(fns.train_chunk, donate_argnums=0).lower(state).compile()
+    chunk = rararl_jax.jit(fns.train_chunk, donate_argnums=0).lower(state).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     warm_chunks = 0
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                              cwd=Path(__file__).resolve().parent).stdout.strip()
-        print(f"git {rev}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+        print(f"git {rev}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}")
     except OSError:
         pass
     rows = []

@@ -20,7 +20,7 @@ import os
 import platform
 import time
 
-import rararl_jax  # noqa: F401  (sets XLA flags before JAX initialises)
+import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
 import jax
 import jax.numpy as jnp
 
@@ -82,7 +82,7 @@ def _jax_case(pixels: bool, two_agents: bool, iters: int, reps: int, conv_impl: 
         body = lambda agents, xs: (update_all(agents, *xs), None)  # noqa: E731
         return jax.lax.scan(body, agents, (data, jax.random.split(key, scan_steps)))[0]
 
-    step = jax.jit(step, donate_argnums=0)
+    step = rararl_jax.jit(step, donate_argnums=0)
     state = {"agents": agents, "key": jax.random.key(9)}
 
     def run():
@@ -175,7 +175,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S')}  {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}")
     rows = []
     # Pixels: "lax" = XLA convolutions (fastest as a standalone jitted call), "dot" = the
     # convolutions written as matmuls, the CPU default because it stays fast inside the

@@ -1,26 +1,62 @@
-"""XLA flags the project sets for itself, before JAX initialises its backend.
+"""XLA:CPU compiler options for the project's own jitted programs.
 
-On CPU, XLA's YNN fusion of dot/convolution ops roughly doubles the speed of
-the Nature-DQN update on a 2-core machine (see docs/perf_update.md, which also
-lists the other flags and conv formulations tried and why none was kept). Fusing
-elementwise/reduce ops as well slows the software rasteriser, so only ``dot``
-is enabled. A user who sets ``--xla_cpu_experimental_ynn_fusion_type`` in
-``XLA_FLAGS`` themselves keeps their own value; ``RARARL_NO_XLA_FLAGS=1``
-disables this module entirely.
+jaxlib 0.10.2 already hands single dots to its YNN library by default; the
+option ``xla_cpu_experimental_ynn_fusion_type=dot`` also fuses chains of dots
+(and their operands) into one YNN subgraph. Measured on the 2-core box
+(2026-12-14, 11:00-11:06 UTC, with and without ``RARARL_NO_XLA_FLAGS=1``): a
+scanned pixel update 34.2 against 32.4 updates/s, ``train_speed.py`` pixels
+N = 16 56.4 against 54.9 env steps/s and state N = 16 2,195 against 2,001.
+(Against the project's first conv formulations it had doubled the pixel
+update.) Fusing elementwise/reduce ops as well slows the software rasteriser,
+so only ``dot`` is enabled.
+
+The option is passed per program (:func:`jit`, ``jax.jit(...,
+compiler_options=...)``), not through the process-wide ``XLA_FLAGS``: in
+jaxlib 0.10.2 the YNN dot path returns garbage when the right-hand operand
+of a dot is a broadcast scalar constant (``x @ jnp.zeros((k, n))`` or
+``x @ jnp.full((k, n), 2.0)`` inside ``jit`` gives NaN or ~1e26; see
+docs/perf_update.md). The project's programs have no such dot: the agent
+update gives the same result with and without the option
+(tests/test_xla_options.py), and the training tests run with it. A user's
+own code need not be so lucky, so importing ``rararl_jax`` leaves every
+other jitted program alone.
+
+``RARARL_NO_XLA_FLAGS=1`` disables the option, and so does a user's own
+``--xla_cpu_experimental_ynn_fusion_type`` in ``XLA_FLAGS`` (theirs applies).
 """
 
 from __future__ import annotations
 
 import os
+from typing import Any, Callable
 
-_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
-_DEFAULT = f"{_FLAG}=dot"
+import jax
+
+_FLAG = "xla_cpu_experimental_ynn_fusion_type"
+_VALUE = "LIBRARY_FUSION_TYPE_DOT"  # the enum name; "dot" is the XLA_FLAGS spelling
 
 
-def configure_xla_flags() -> None:
-    """Append the project's default CPU flags to ``XLA_FLAGS`` unless already set."""
-    if os.environ.get("RARARL_NO_XLA_FLAGS"):
-        return
-    flags = os.environ.get("XLA_FLAGS", "")
-    if _FLAG not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " " + _DEFAULT).strip()
+def compiler_options() -> dict[str, str]:
+    """The XLA compiler options the project compiles its programs with.
+
+    ``{"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}`` on
+    the CPU backend; ``{}`` on other backends, with ``RARARL_NO_XLA_FLAGS`` set,
+    or when ``XLA_FLAGS`` already names the option.
+    """
+    if os.environ.get("RARARL_NO_XLA_FLAGS") or _FLAG in os.environ.get("XLA_FLAGS", ""):
+        return {}
+    if jax.default_backend() != "cpu":
+        return {}
+    return {_FLAG: _VALUE}
+
+
+def jit(fun: Callable[..., Any], **kwargs: Any) -> Any:
+    """``jax.jit(fun, **kwargs)`` compiled with :func:`compiler_options`.
+
+    Use it for programs built from this package (a training chunk, an
+    evaluation, an update in a loop of your own) to get the speed the
+    benchmarks measure; plain ``jax.jit`` gives the same results, slower on
+    CPU. ``compiler_options`` in ``kwargs`` are merged over the project's.
+    """
+    opts = {**compiler_options(), **kwargs.pop("compiler_options", {})}
+    return jax.jit(fun, compiler_options=opts or None, **kwargs)

@@ -31,6 +31,7 @@ import numpy as np
 
 from rararl_jax import checkpoint as ckpt
 from rararl_jax import rollout, schedule
+from rararl_jax._xla import jit
 from rararl_jax.agent import ensemble
 from rararl_jax.config import Config, load_saved_config
 from rararl_jax.env import NUM_ACTIONS, scripted
@@ -205,7 +206,7 @@ def run_episodes(
 def evaluate_actors(env: Any, protagonist: Actor, perturber: Actor | None, *, num_episodes: int,
                     max_steps: int, perturb_every: int = 10) -> dict[str, float]:
     """Jit and run :func:`run_episodes` from the fixed evaluation seed; its :func:`summarize`."""
-    fn = jax.jit(lambda key: run_episodes(env, protagonist, perturber, key, num_episodes=num_episodes,
+    fn = jit(lambda key: run_episodes(env, protagonist, perturber, key, num_episodes=num_episodes,
                                           max_steps=max_steps, perturb_every=perturb_every))
     return summarize(jax.device_get(fn(jax.random.key(EVAL_SEED))))
 
@@ -265,7 +266,7 @@ class Evaluator:
             return run_episodes(env, prot, pert, key, num_episodes=self.episodes,
                                 max_steps=self.max_steps, perturb_every=self.perturb_every)
 
-        fn = jax.jit(jax.vmap(one_seed, in_axes=(0, None, None)))
+        fn = jit(jax.vmap(one_seed, in_axes=(0, None, None)))
         self._fns[condition] = fn
         return fn
 

@@ -16,6 +16,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from rararl_jax._xla import jit
+
 
 def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     """One typed key per seed: seed ``i`` of a sweep is ``fold_in(key(seed), i)``.
@@ -60,8 +62,8 @@ def vmap_seeds(init: Callable, train_chunk: Callable, *, donate: bool = True):
             return jax.vmap(init)(keys)
         return jax.vmap(init)(keys, hparams)
 
-    init_v = jax.jit(init_many)
-    chunk_v = jax.jit(jax.vmap(train_chunk), donate_argnums=(0,) if donate else ())
+    init_v = jit(init_many)
+    chunk_v = jit(jax.vmap(train_chunk), donate_argnums=(0,) if donate else ())
     return init_v, chunk_v
 
 

@@ -1,0 +1,67 @@
+"""The project's XLA:CPU options apply to its own programs only (rararl_jax._xla)."""
+
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import rararl_jax
+from rararl_jax.agent import EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, update
+
+def _ynn_fusions(fn, *args) -> int:
+    """Number of YNN fusions XLA made of ``fn``'s program."""
+    return fn.lower(*args).compile().as_text().count('"kind":"__ynn_fusion"')
+
+
+def test_import_leaves_user_programs_alone_and_jit_adds_the_options():
+    # jaxlib 0.10.2's YNN dot path returns garbage for a dot whose right operand
+    # is a broadcast scalar constant; importing rararl_jax must not turn it on
+    # for a user's own jax.jit (it used to set XLA_FLAGS process-wide).
+    a = np.random.default_rng(0).standard_normal((64, 48)).astype(np.float32)
+    f = lambda a: jnp.dot(a, jnp.full((48, 32), 2.0))  # noqa: E731
+    assert "ynn" not in os.environ.get("XLA_FLAGS", "")
+    plain = jax.jit(f)
+    np.testing.assert_allclose(np.asarray(plain(a)), a @ np.full((48, 32), 2.0, np.float32), rtol=1e-4, atol=1e-4)
+    if jax.default_backend() == "cpu":
+        assert rararl_jax.compiler_options() == {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
+        # The option fuses a chain of dots into one YNN subgraph; by default each
+        # dot is its own YNN fusion. So the option reaches rararl_jax.jit only.
+        chain = lambda a, w: jnp.dot(jnp.dot(a, w), w.T)  # noqa: E731
+        assert _ynn_fusions(jax.jit(chain), a, a.T[:, :32]) == 2
+        assert _ynn_fusions(rararl_jax.jit(chain), a, a.T[:, :32]) == 1
+
+
+def test_options_can_be_switched_off_by_env():
+    code = ("import rararl_jax; o = rararl_jax.compiler_options(); assert o == {}, o; "
+            "import jax.numpy as jnp; rararl_jax.jit(lambda x: x + 1)(jnp.ones(2))")
+    for extra in ({"RARARL_NO_XLA_FLAGS": "1"}, {"XLA_FLAGS": "--xla_cpu_experimental_ynn_fusion_type=dot"}):
+        subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, **extra})
+
+
+def test_pixel_and_state_updates_match_with_and_without_the_options():
+    # The trainer's hot path compiled with the option gives what it gives without
+    # (guards against the YNN miscompile reaching the project's own programs).
+    key = jax.random.key(0)
+    opt = make_optimizer(1e-3)
+    cases = (
+        (EnsembleQNetwork(3, 9, torso="nature"), jax.random.randint(key, (2, 4, 84, 84, 12), 0, 256).astype(jnp.uint8)),
+        (EnsembleQNetwork(3, 9, torso="mlp"), jax.random.normal(key, (2, 4, 16))),
+    )
+    for net, obs in cases:
+        agent = init_agent(jax.random.key(1), net, obs[0][:1], opt)
+        batch = Transition(obs=obs[0], action=jnp.arange(4) % 9, ret=jnp.ones(4), discount=jnp.full(4, 0.99),
+                           next_obs=obs[1], done=jnp.zeros(4, bool))
+
+        def step(agent, batch):
+            new, info = update(agent, batch, bootstrap_mask(jax.random.key(2), 4, 3, 1.0, 2), net.apply, opt)
+            return new.params, info["loss"]
+
+        p_ynn, l_ynn = rararl_jax.jit(step)(agent, batch)
+        p_ref, l_ref = jax.jit(step)(agent, batch)
+        assert np.isfinite(float(l_ynn))
+        np.testing.assert_allclose(float(l_ynn), float(l_ref), rtol=1e-4)
+        for a, b in zip(jax.tree.leaves(p_ynn), jax.tree.leaves(p_ref)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6)
