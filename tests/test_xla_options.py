@@ -9,7 +9,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import rararl_jax
-from rararl_jax.agent import EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, update
+from rararl_jax.agent import (
+    EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, masked_td_loss, update,
+)
 
 def _ynn_fusions(fn, *args) -> int:
     """Number of YNN fusions XLA made of ``fn``'s program."""
@@ -55,13 +57,18 @@ def test_pixel_and_state_updates_match_with_and_without_the_options():
         batch = Transition(obs=obs[0], action=jnp.arange(4) % 9, ret=jnp.ones(4), discount=jnp.full(4, 0.99),
                            next_obs=obs[1], done=jnp.zeros(4, bool))
 
-        def step(agent, batch):
-            new, info = update(agent, batch, bootstrap_mask(jax.random.key(2), 4, 3, 1.0, 2), net.apply, opt)
-            return new.params, info["loss"]
+        mask = bootstrap_mask(jax.random.key(2), 4, 3, 1.0, 2)
 
-        p_ynn, l_ynn = rararl_jax.jit(step)(agent, batch)
-        p_ref, l_ref = jax.jit(step)(agent, batch)
+        def step(agent, batch):  # gradients as well as the Adam step: Adam's first step keeps only their signs
+            grads = jax.grad(lambda p: masked_td_loss(p, agent.target_params, net.apply, batch, mask)[0])(agent.params)
+            new, info = update(agent, batch, mask, net.apply, opt)
+            return grads, new.params, info["loss"]
+
+        g_ynn, p_ynn, l_ynn = rararl_jax.jit(step)(agent, batch)
+        g_ref, p_ref, l_ref = jax.jit(step)(agent, batch)
         assert np.isfinite(float(l_ynn))
         np.testing.assert_allclose(float(l_ynn), float(l_ref), rtol=1e-4)
+        for a, b in zip(jax.tree.leaves(g_ynn), jax.tree.leaves(g_ref)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5 * float(np.abs(b).max()))
         for a, b in zip(jax.tree.leaves(p_ynn), jax.tree.leaves(p_ref)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-6)
