@@ -20,6 +20,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from rararl_jax._batching import broadcast_unbatched
+
 TORSOS = ("nature", "mlp")
 CONV_IMPLS = ("lax", "dot", "im2col")
 
@@ -179,8 +181,7 @@ def _materialised(f: Callable[..., jax.Array], *args: jax.Array) -> jax.Array:
 
     @run.def_vmap
     def _run_batched(axis_size, in_batched, *a):
-        a = [x if b else jnp.broadcast_to(x, (axis_size, *x.shape)) for x, b in zip(a, in_batched)]
-        return _materialised(jax.vmap(f), *a), True
+        return _materialised(jax.vmap(f), *broadcast_unbatched(axis_size, in_batched, a)), True
 
     return run(*args)
 

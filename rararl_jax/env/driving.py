@@ -33,6 +33,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from rararl_jax._batching import broadcast_unbatched
 from rararl_jax.env import car as car_lib
 from rararl_jax.env import render as render_lib
 from rararl_jax.env import track as track_lib
@@ -345,13 +346,10 @@ def _stack_pusher(r: render_lib.Renderer):
         return jax.lax.cond(jnp.any(restart), restart_where, lambda s, i, _: _shift_in(r, s, i),
                             stack, idx, restart)
 
-    def _broadcast(axis_size, in_batched, args):
-        return [x if b else jnp.broadcast_to(x, (axis_size, *x.shape)) for x, b in zip(args, in_batched)]
-
     @push_batch.def_vmap
     def _push_batch_batched(axis_size, in_batched, *args):
         # Batched again (vmap of vmap): one batch of axis_size * inner envs.
-        args = _broadcast(axis_size, in_batched, args)
+        args = broadcast_unbatched(axis_size, in_batched, args)
         out = push_batch(*(x.reshape(-1, *x.shape[2:]) for x in args))
         return out.reshape(axis_size, -1, *out.shape[1:]), True
 
@@ -361,7 +359,7 @@ def _stack_pusher(r: render_lib.Renderer):
 
     @push.def_vmap
     def _push_batched(axis_size, in_batched, *args):
-        return push_batch(*_broadcast(axis_size, in_batched, args)), True
+        return push_batch(*broadcast_unbatched(axis_size, in_batched, args)), True
 
     return push
 
