@@ -69,7 +69,7 @@ def _make(impl: str, mode: str, n: int):
         per = n
     elif mode in ("scan", "scan_unroll"):
         f = rararl_jax.jit(lambda ag, key, batch: inner(ag, key, batch, unroll=(mode == "scan_unroll")),
-                    donate_argnums=0)
+                           donate_argnums=0)
         per = n
     elif mode in ("cond_scan", "cond_scan_unroll"):
         unroll = mode == "cond_scan_unroll"
@@ -104,7 +104,7 @@ def main() -> None:
     ap.add_argument("--impls", default="lax,dot,im2col")
     ap.add_argument("--modes", default="standalone,scan,scan_unroll,cond_scan,cond_scan_unroll")
     args = ap.parse_args()
-    print(f"jax {jax.__version__} {jax.default_backend()}  XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}")
+    print(f"jax {jax.__version__} {jax.default_backend()}  {rararl_jax._xla.describe()}")
     print(f"load average: {os.getloadavg()}")
     cases = {}
     for impl in args.impls.split(","):

@@ -94,7 +94,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}  {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}", flush=True)
+          f"{rararl_jax._xla.describe()}", flush=True)
     rows = []
     for obs_type in ("pixels", "state"):
         for n in (1, 16, 256):

@@ -62,7 +62,7 @@ def figures():
     frames, _ = rararl_jax.jit(lambda k: rollout(env, scripted_driver, k, 400))(jax.random.key(3))
     save_filmstrip(frames, "docs/img/env_filmstrip_driver.png", num_panels=8)
     frames, m = rararl_jax.jit(lambda k: rollout(env, scripted_driver, k, 1000, perturber=wall_seeker,
-                                          view="top_down"))(jax.random.key(3))
+                                                 view="top_down"))(jax.random.key(3))
     hits = np.flatnonzero(np.asarray(m["damage"]) > 0)
     # The 70 steps (7 s) up to just after the first wall hit, if there is one.
     end = int(hits[0]) + 3 if len(hits) else 400

@@ -39,13 +39,12 @@ import time
 from typing import Any
 
 import jax
-
-import rararl_jax
 import numpy as np
 import torch
 import torch.nn as tnn
 import torch.nn.functional as F
 
+import rararl_jax
 from rararl_jax.config import Config
 from rararl_jax.env import NUM_ACTIONS, AutoReset
 from rararl_jax.train import build_env

@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                              cwd=Path(__file__).resolve().parent).stdout.strip()
-        print(f"git {rev}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}")
+        print(f"git {rev}; {rararl_jax._xla.describe()}")
     except OSError:
         pass
     rows = []

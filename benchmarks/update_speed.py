@@ -175,7 +175,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S')}  {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {rararl_jax.compiler_options()}")
+          f"{rararl_jax._xla.describe()}")
     rows = []
     # Pixels: "lax" = XLA convolutions (fastest as a standalone jitted call), "dot" = the
     # convolutions written as matmuls, the CPU default because it stays fast inside the

@@ -60,3 +60,9 @@ def jit(fun: Callable[..., Any], **kwargs: Any) -> Any:
     """
     opts = {**compiler_options(), **kwargs.pop("compiler_options", {})}
     return jax.jit(fun, compiler_options=opts or None, **kwargs)
+
+
+def describe() -> str:
+    """One line naming the XLA configuration in force: ``XLA_FLAGS`` and :func:`compiler_options`
+    (for benchmark headers)."""
+    return f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {compiler_options()}"

@@ -207,7 +207,7 @@ def evaluate_actors(env: Any, protagonist: Actor, perturber: Actor | None, *, nu
                     max_steps: int, perturb_every: int = 10) -> dict[str, float]:
     """Jit and run :func:`run_episodes` from the fixed evaluation seed; its :func:`summarize`."""
     fn = jit(lambda key: run_episodes(env, protagonist, perturber, key, num_episodes=num_episodes,
-                                          max_steps=max_steps, perturb_every=perturb_every))
+                                      max_steps=max_steps, perturb_every=perturb_every))
     return summarize(jax.device_get(fn(jax.random.key(EVAL_SEED))))
 
 
