@@ -13,6 +13,7 @@ from rararl_jax.agent import (
     EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, masked_td_loss, update,
 )
 
+
 def _ynn_fusions(fn, *args) -> int:
     """Number of YNN fusions XLA made of ``fn``'s program."""
     return fn.lower(*args).compile().as_text().count('"kind":"__ynn_fusion"')

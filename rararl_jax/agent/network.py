@@ -197,9 +197,10 @@ def u8_conv_relu(obs: jax.Array, kernel: jax.Array, bias: jax.Array, stride: int
     residual, so the pre-activation is not recomputed, takes the bias gradient
     from the masked output gradient as a dot with ones, and computes the
     kernel gradient as one plain dot ``x^T dY`` with ``x^T`` rebuilt from the
-    uint8 frames (the residual); the uint8 input has no gradient. Plain autodiff of the same forward recomputed the four-tap sum
-    inside a slow reduction for the bias gradient (about 3.4 ms of a 27 ms
-    forward+backward at batch 32).
+    uint8 frames (the residual); the uint8 input has no gradient. Plain
+    autodiff of the same forward recomputed the four-tap sum inside a slow
+    reduction for the bias gradient (about 3.4 ms of a 27 ms forward+backward
+    at batch 32).
 
     Args:
       obs: uint8 [B, H, W, C].
