@@ -20,7 +20,7 @@ Variants are compiled first, then timed interleaved (round-robin over
 ``--reps`` rounds) so load from other jobs hits them alike; the best round
 of each is printed as updates/s.
 
-    python benchmarks/conv_in_loop.py [--n 4] [--reps 3] [--impls lax,dot,im2col]
+    python benchmarks/conv_in_loop.py [--n 4] [--reps 3] [--impls lax,dot]
                                       [--modes standalone,scan,scan_unroll,cond_scan,cond_scan_unroll]
 
 Programs are compiled with ``rararl_jax.jit`` (the project's XLA:CPU options;
@@ -101,7 +101,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=4, help="updates per scan / standalone block")
     ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--impls", default="lax,dot,im2col")
+    ap.add_argument("--impls", default="lax,dot")
     ap.add_argument("--modes", default="standalone,scan,scan_unroll,cond_scan,cond_scan_unroll")
     args = ap.parse_args()
     print(f"jax {jax.__version__} {jax.default_backend()}  {rararl_jax._xla.describe()}")

@@ -67,7 +67,7 @@ def test_default_conv_impl_is_dot_on_cpu():
     assert default_conv_impl() == ("dot" if jax.default_backend() == "cpu" else "lax")
 
 
-@pytest.mark.parametrize("impl", ["dot", "im2col"])
+@pytest.mark.parametrize("impl", ["dot"])
 def test_conv_impls_same_params_outputs_and_grads(impl):
     x = jax.random.randint(jax.random.key(3), (2, 84, 84, 12), 0, 256).astype(jnp.uint8)
     ref, alt = EnsembleQNetwork(num_heads=10, conv_impl="lax"), EnsembleQNetwork(num_heads=10, conv_impl=impl)
@@ -93,21 +93,20 @@ def test_conv_impls_same_params_outputs_and_grads(impl):
 @pytest.mark.parametrize("shape,k,s,c,o", [((2, 20, 20, 32), 4, 2, 32, 64), ((1, 9, 11, 5), 3, 1, 5, 7),
                                            ((1, 23, 22, 3), 4, 4, 3, 2)])
 def test_conv_valid_dot_matches_lax_conv(shape, k, s, c, o):
-    from rararl_jax.agent.network import conv_valid_dot
+    from rararl_jax.agent.conv_cpu import conv_valid_dot
 
     x = jax.random.normal(jax.random.key(5), shape)
     w = jax.random.normal(jax.random.key(6), (k, k, c, o))
     ref = jax.lax.conv_general_dilated(x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
-    for im2col, out_taps in ((False, False), (True, False), (False, True)):
-        out = conv_valid_dot(x, w, s, im2col, out_taps)
-        assert out.shape == ref.shape
-        np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-4, atol=1e-4)
-    # Gradients wrt input and kernel (out_taps has a hand-written backward).
+    out = conv_valid_dot(x, w, s)
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(np.asarray(out), np.asarray(ref), rtol=1e-4, atol=1e-4)
+    # Gradients wrt input and kernel.
     cot = jax.random.normal(jax.random.key(7), ref.shape)
     lax_conv = lambda x, w: jax.lax.conv_general_dilated(  # noqa: E731
         x, w, (s, s), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"))
     g_ref = jax.grad(lambda x, w: jnp.sum(cot * lax_conv(x, w)), argnums=(0, 1))(x, w)
-    g_alt = jax.grad(lambda x, w: jnp.sum(cot * conv_valid_dot(x, w, s, out_taps=True)), argnums=(0, 1))(x, w)
+    g_alt = jax.grad(lambda x, w: jnp.sum(cot * conv_valid_dot(x, w, s)), argnums=(0, 1))(x, w)
     for a, b in zip(g_ref, g_alt):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-4, atol=1e-4)
 
@@ -124,7 +123,7 @@ def test_dot_impl_has_no_convolution_hlo():
 
 @pytest.mark.parametrize("hw,out_hw", [((24, 28), (5, 6)), ((28, 36), (6, 8))])  # odd / even output (2x2 blocks)
 def test_u8_conv_relu_matches_lax_conv_and_its_grads(hw, out_hw):
-    from rararl_jax.agent.network import u8_conv_relu
+    from rararl_jax.agent.conv_cpu import u8_conv_relu
 
     x = jax.random.randint(jax.random.key(8), (2, *hw, 3), 0, 256).astype(jnp.uint8)
     w = jax.random.normal(jax.random.key(9), (8, 8, 3, 5))
@@ -159,10 +158,10 @@ def _has_cond(jaxpr) -> bool:
 
 def test_u8_conv_relu_under_vmap_keeps_its_materialising_cond():
     # The first layer's output goes through a conditional so that XLA writes it
-    # once (network._materialised). Under vmap (a seed sweep batches params and
+    # once (conv_cpu._materialised). Under vmap (a seed sweep batches params and
     # frames) its predicate must stay unbatched: a batched one turns the cond
     # into a select of both branches. Values and grads equal the per-item ones.
-    from rararl_jax.agent.network import _materialised, u8_conv_relu
+    from rararl_jax.agent.conv_cpu import _materialised, u8_conv_relu
 
     x = jax.random.randint(jax.random.key(12), (2, 3, 2, 24, 28, 3), 0, 256).astype(jnp.uint8)
     w = jax.random.normal(jax.random.key(13), (2, 8, 8, 3, 5))
