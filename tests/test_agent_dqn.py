@@ -57,7 +57,6 @@ def test_loss_matches_numpy(tf):
     y = np.asarray(batch.ret)[:, None] + np.asarray(batch.discount)[:, None] * qn.max(-1)
     ref = (m * _np_huber(q_sa - y)).sum() / max(m.sum(), 1.0)
     assert float(loss) == pytest.approx(ref, rel=1e-5)
-    assert float(aux["mask_sum"]) == pytest.approx(m.sum())
     assert float(aux["q_mean"]) == pytest.approx(q_sa.mean(), rel=1e-5, abs=1e-6)
     # an all-zero mask gives exactly zero loss and zero gradient
     zero = jnp.zeros((B, K))
@@ -93,7 +92,7 @@ def test_update_lowers_loss_and_counts(tf):
     loss1 = float(masked_td_loss(st.params, st.target_params, NET.apply, batch, mask)[0])
     assert loss1 < loss0
     assert int(st.num_updates) == 5
-    assert set(info) >= {"loss", "q_mean", "grad_norm", "td_abs_mean", "mask_sum"}
+    assert set(info) == {"loss", "q_mean"}
     chex.assert_trees_all_equal_structs(st.params, st.target_params)
 
 

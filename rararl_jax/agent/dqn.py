@@ -111,9 +111,8 @@ def masked_td_loss(
       mask: float [B, k] bootstrap weights (:func:`bootstrap_mask`).
 
     Returns:
-      ``(loss, aux)``: scalar loss; aux dict with ``q_mean`` (mean chosen
-      Q over batch and heads), ``target_mean``, ``td_abs_mean`` (mask-weighted
-      mean |TD error|) and ``mask_sum``.
+      ``(loss, aux)``: scalar loss; aux dict with ``q_mean``, the mean chosen
+      Q over batch and heads.
     """
     chex.assert_rank([batch.action, batch.ret, batch.discount, mask], [1, 1, 1, 2])
     q = apply_fn(params, batch.obs)  # [B, k, A]
@@ -129,13 +128,7 @@ def masked_td_loss(
     mask = mask.astype(per.dtype)
     denom = jnp.maximum(jnp.sum(mask), 1.0)
     loss = jnp.sum(mask * per) / denom
-    aux = {
-        "q_mean": jnp.mean(q_sa),
-        "target_mean": jnp.mean(y),
-        "td_abs_mean": jnp.sum(mask * jnp.abs(td)) / denom,
-        "mask_sum": jnp.sum(mask),
-    }
-    return loss, aux
+    return loss, {"q_mean": jnp.mean(q_sa)}
 
 
 def update(
@@ -155,8 +148,8 @@ def update(
       optimizer: the optimizer that made ``agent_state.opt_state``.
 
     Returns:
-      ``(new_state, info)``; info holds ``loss``, ``grad_norm`` and the aux
-      values of :func:`masked_td_loss`, all float32 scalars.
+      ``(new_state, info)``; info holds ``loss`` and ``q_mean`` (see
+      :func:`masked_td_loss`), float32 scalars.
     """
     grad_fn = jax.value_and_grad(masked_td_loss, has_aux=True)
     (loss, aux), grads = grad_fn(
@@ -167,8 +160,7 @@ def update(
     new_state = agent_state.replace(
         params=params, opt_state=opt_state, num_updates=agent_state.num_updates + 1
     )
-    info = {"loss": loss, "grad_norm": optax.tree.norm(grads), **aux}
-    return new_state, info
+    return new_state, {"loss": loss, **aux}
 
 
 def sync_target(agent_state: AgentState) -> AgentState:
