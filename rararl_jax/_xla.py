@@ -1,33 +1,33 @@
-"""XLA:CPU compiler options for the project's own jitted programs.
+"""XLA settings for the project's own jitted programs: compiler options and the compilation cache.
 
-jaxlib 0.10.2 already hands single dots to its YNN library by default; the
-option ``xla_cpu_experimental_ynn_fusion_type=dot`` also fuses chains of dots
-(and their operands) into one YNN subgraph. Measured on the 2-core box
-(2026-12-14, 11:00-11:06 UTC, with and without ``RARARL_NO_XLA_FLAGS=1``): a
-scanned pixel update 34.2 against 32.4 updates/s, ``train_speed.py`` pixels
-N = 16 56.4 against 54.9 env steps/s and state N = 16 2,195 against 2,001.
-(Against the project's first conv formulations it had doubled the pixel
-update.) Fusing elementwise/reduce ops as well slows the software rasteriser,
-so only ``dot`` is enabled.
+jaxlib already hands single dots to its YNN library on CPU; the option
+``xla_cpu_experimental_ynn_fusion_type=dot`` also fuses chains of dots (and
+their operands) into one YNN subgraph, which makes the scanned update and
+training a few percent faster. Fusing elementwise/reduce ops as well slows
+the software rasteriser, so only ``dot`` is enabled. Measurements:
+docs/perf_update.md ("A miscompile behind the XLA flag").
 
 The option is passed per program (:func:`jit`, ``jax.jit(...,
 compiler_options=...)``), not through the process-wide ``XLA_FLAGS``: in
 jaxlib 0.10.2 the YNN dot path returns garbage when the right-hand operand
 of a dot is a broadcast scalar constant (``x @ jnp.zeros((k, n))`` or
-``x @ jnp.full((k, n), 2.0)`` inside ``jit`` gives NaN or ~1e26; see
-docs/perf_update.md). The project's programs have no such dot: the agent
-update gives the same result with and without the option
-(tests/test_xla_options.py), and the training tests run with it. A user's
-own code need not be so lucky, so importing ``rararl_jax`` leaves every
-other jitted program alone.
+``x @ jnp.full((k, n), 2.0)`` inside ``jit`` gives NaN or ~1e26). The
+project's programs have no such dot: the agent update gives the same result
+with and without the option (tests/test_xla_options.py), and the training
+tests run with it. A user's own code need not be so lucky, so importing
+``rararl_jax`` leaves every other jitted program alone.
 
 ``RARARL_NO_XLA_FLAGS=1`` disables the option, and so does a user's own
 ``--xla_cpu_experimental_ynn_fusion_type`` in ``XLA_FLAGS`` (theirs applies).
+
+:func:`enable_compilation_cache` turns on JAX's persistent compilation cache,
+so that a second launch of the same program skips compiling.
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Any, Callable
 
 import jax
@@ -66,3 +66,28 @@ def describe() -> str:
     """One line naming the XLA configuration in force: ``XLA_FLAGS`` and :func:`compiler_options`
     (for benchmark headers)."""
     return f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {compiler_options()}"
+
+
+def default_cache_dir() -> Path:
+    """Where JAX's persistent compilation cache lives (``RARARL_CACHE_DIR`` overrides)."""
+    env = os.environ.get("RARARL_CACHE_DIR")
+    if env:
+        return Path(env)
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rararl_jax" / "xla"
+
+
+def enable_compilation_cache(path: Path | None = None) -> Path | None:
+    """Turn on JAX's persistent compilation cache in ``path`` (default :func:`default_cache_dir`).
+
+    Returns:
+      The cache folder, or None when it cannot be created (then nothing changes).
+    """
+    path = default_cache_dir() if path is None else Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
