@@ -16,7 +16,9 @@ import argparse
 from pathlib import Path
 
 from rararl_jax import evaluate as ev
+from rararl_jax.build import build_env
 from rararl_jax.env import scripted_driver
+from rararl_jax.rundir import RunDir
 
 
 def main() -> int:
@@ -24,8 +26,8 @@ def main() -> int:
     p.add_argument("--results", default="results/cpu", help="a reproduce output folder (with runs/)")
     args = p.parse_args()
     runs = Path(args.results) / "runs"
-    config, _, _ = ev.load_run(runs / "bsdqn")
-    env = ev.build_env(config, max_steps=config.eval.max_steps)
+    config = RunDir(runs / "bsdqn").config()
+    env = build_env(config, max_steps=config.eval.max_steps)
     driver = ev.scripted_actor(scripted_driver, env)
     perturbers = (("none", None), ("random", ev.random_actor()),
                   ("trained adversary", ev.adversary_actor(ev.final_adversary(runs / "bsdqnadvriskaverse"), env)),

@@ -34,12 +34,14 @@ from rararl_jax import evaluate as ev
 from rararl_jax import figures, report
 from rararl_jax.config import load_config
 from rararl_jax.env import scripted_driver
-from rararl_jax.runner import read_metrics, run
+from rararl_jax.build import build_env
+from rararl_jax.rundir import read_metrics
+from rararl_jax.runner import run
 
 
 def _reference(config, policy):
     """Mean total progress / catastrophe of a non-learning policy on the evaluation episodes."""
-    env = ev.build_env(config, max_steps=config.eval.max_steps)
+    env = build_env(config, max_steps=config.eval.max_steps)
     actor = ev.scripted_actor(policy, env) if policy is not None else ev.random_actor()
     return ev.evaluate_actors(env, actor, None, num_episodes=config.eval.episodes,
                               max_steps=config.eval.max_steps)
@@ -80,6 +82,7 @@ def main() -> int:
 
     t0 = time.perf_counter()
     result = run(config, out)
+    figures.plot_run(out)
     train_s = time.perf_counter() - t0
     rows = ev.evaluate_run(out, None)
     report.save_rows(rows, out / "eval_curve.jsonl")

@@ -47,7 +47,7 @@ import torch.nn.functional as F
 import rararl_jax
 from rararl_jax.config import Config
 from rararl_jax.env import NUM_ACTIONS, AutoReset
-from rararl_jax.train import build_env
+from rararl_jax.build import build_env
 
 PROTAGONIST, ADVERSARY, NO_ACTOR = 0, 1, -1
 

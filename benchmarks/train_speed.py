@@ -43,7 +43,8 @@ import rararl_jax  # noqa: E402  (rararl_jax.jit: the project's XLA:CPU options)
 import jax  # noqa: E402
 
 from rararl_jax.config import load_config  # noqa: E402
-from rararl_jax.train import build_env, make_train  # noqa: E402
+from rararl_jax.build import build_env  # noqa: E402
+from rararl_jax.train import make_train  # noqa: E402
 
 CONFIG = "bsdqnadvriskaverse"
 
@@ -95,7 +96,8 @@ def bench_jax(cfg, timed_chunks: int) -> dict:
         warm_chunks += 1
     warm_s = time.perf_counter() - t0
     s0 = int(state.counters.env_steps)
-    u0 = (int(state.counters.protagonist_updates), int(state.counters.adversary_updates))
+    updates = lambda st, name: int(st.agents[name].num_updates) if name in st.agents else 0  # noqa: E731
+    u0 = (updates(state, "protagonist"), updates(state, "adversary"))
     t0 = time.perf_counter()
     for _ in range(timed_chunks):
         state, metrics = chunk(state)
@@ -104,8 +106,8 @@ def bench_jax(cfg, timed_chunks: int) -> dict:
     steps = int(state.counters.env_steps) - s0
     out = {"steps_per_s": steps / dt, "seconds": dt, "steps": steps, "init_s": init_s,
            "compile_s": compile_s, "warmup_s": warm_s, "warmup_chunks": warm_chunks,
-           "protagonist_updates": int(state.counters.protagonist_updates) - u0[0],
-           "adversary_updates": int(state.counters.adversary_updates) - u0[1]}
+           "protagonist_updates": updates(state, "protagonist") - u0[0],
+           "adversary_updates": updates(state, "adversary") - u0[1]}
     del state, chunk
     return out
 

@@ -1,37 +1,37 @@
 """Command-line entry points. Each ``main`` only parses arguments and calls library functions.
 
 * ``python -m rararl_jax.train --config NAME [--scale S] [--seeds S] [--set k=v ...] [--out DIR] [--resume]``
-* ``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR]``
+* ``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker]``
 * ``python -m rararl_jax.reproduce --scale {smoke,cpu,paper} [--seeds S]``
 
-Every expected failure (bad config, unwritable output, missing or corrupt
-checkpoint) prints one ``error: ...`` line on stderr and exits with status 2.
+(``train.py``, ``evaluate.py`` and ``reproduce.py`` end in a two-line
+``__main__`` shim that calls the function here.) Every expected failure (bad
+config, unwritable output, missing or corrupt checkpoint) prints one
+``error: ...`` line on stderr and exits with status 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from rararl_jax.checkpoint import CheckpointError
 from rararl_jax.config import CONFIG_NAMES, SCALE_NAMES, ConfigError, load_config
+from rararl_jax.rundir import RunError
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
+EXPECTED_ERRORS = (ConfigError, RunError, CheckpointError, FileNotFoundError)
 
 
-def _expected_errors() -> tuple[type[BaseException], ...]:
-    from rararl_jax.checkpoint import CheckpointError
-    from rararl_jax.runner import RunError
-
-    return (ConfigError, RunError, CheckpointError, FileNotFoundError)
-
-
-def _guard(fn: Callable[[], int]) -> int:
+def guard(fn: Callable[[], int]) -> int:
+    """Run ``fn``; an expected error becomes one ``error:`` line and exit status 2."""
     try:
         return fn()
-    except _expected_errors() as err:
+    except EXPECTED_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_ERROR
 
@@ -54,10 +54,11 @@ def train_parser() -> argparse.ArgumentParser:
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rararl_jax.train``."""
+    """``python -m rararl_jax.train``: train (or resume) one run, then draw its training.png."""
     args = train_parser().parse_args(argv)
 
     def go() -> int:
+        from rararl_jax import figures
         from rararl_jax.runner import run
 
         if args.resume:
@@ -73,9 +74,65 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             config = load_config(args.config, args.scale, args.overrides, seed=args.seed)
             out = args.out or str(Path("runs") / f"{config.name}-{config.scale}")
             result = run(config, out, num_seeds=args.seeds, max_chunks=args.max_chunks)
-        out = result.out_dir
-        print(f"outputs in {out}: config.yaml, metrics.jsonl, checkpoints/, snapshots/"
+        if not result.interrupted:
+            figures.plot_run(result.out_dir)
+        print(f"outputs in {result.out_dir}: config.yaml, metrics.jsonl, checkpoints/, snapshots/"
               + ("" if result.interrupted else ", training.png"))
         return EXIT_INTERRUPTED if result.interrupted else 0
 
-    return _guard(go)
+    return guard(go)
+
+
+def evaluate_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker]``."""
+    from rararl_jax import evaluate as ev
+
+    p = argparse.ArgumentParser(prog="python -m rararl_jax.evaluate",
+                                description="Evaluate a trained protagonist under none/random/adversarial perturbation.")
+    p.add_argument("run_dir")
+    p.add_argument("--adversary", default=None,
+                   help="run directory whose final adversary attacks, or a scripted adversary: "
+                        + ", ".join(ev.SCRIPTED_ADVERSARIES))
+    p.add_argument("--all-snapshots", action="store_true", help="evaluate every snapshot, not only the last")
+    p.add_argument("--out", default=None, help="JSON output (default RUN_DIR/eval.json)")
+    args = p.parse_args(argv)
+
+    def go() -> int:
+        from rararl_jax._xla import enable_compilation_cache
+
+        enable_compilation_cache()
+        adv = ev.load_adversary(args.adversary) if args.adversary else None
+        rows = ev.evaluate_run(args.run_dir, adv, all_snapshots=args.all_snapshots)
+        out = Path(args.out) if args.out else Path(args.run_dir) / "eval.json"
+        out.write_text(json.dumps(rows, indent=1))
+        print(ev.format_table(rows))
+        print(f"wrote {out}")
+        return 0
+
+    return guard(go)
+
+
+def reproduce_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rararl_jax.reproduce``: train the six configs, evaluate them, write Table 1 and figures."""
+    p = argparse.ArgumentParser(prog="python -m rararl_jax.reproduce",
+                                description="Train the six configs, evaluate them, write Table 1 and figures.")
+    p.add_argument("--scale", default="cpu", help=f"one of {', '.join(SCALE_NAMES)} (default cpu)")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--out", default=None, help="results directory (default results/SCALE)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--stress-every", type=int, default=None, metavar="K",
+                   help="also evaluate with one perturbation after every K protagonist actions")
+    p.add_argument("--wall-seeker", action="store_true",
+                   help="also evaluate with the scripted wall seeker as the adversary")
+    args = p.parse_args(argv)
+
+    def go() -> int:
+        from rararl_jax.reproduce import reproduce
+
+        if args.scale not in SCALE_NAMES:
+            raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
+        reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
+                  stress_every=args.stress_every, wall_seeker=args.wall_seeker)
+        return 0
+
+    return guard(go)

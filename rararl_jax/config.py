@@ -179,11 +179,6 @@ class Config:
         return self.schedule.m + self.schedule.n + 1
 
     @property
-    def steps_per_iter(self) -> int:
-        """Env steps one scan iteration takes (all envs step once)."""
-        return self.env.num_envs
-
-    @property
     def chunk_iters(self) -> int:
         """Scan iterations per ``train_chunk`` call."""
         return max(1, self.train.chunk_steps // self.env.num_envs)

@@ -19,14 +19,15 @@ from matplotlib.ticker import FuncFormatter
 from rararl_jax.report import (
     CONDITION_LABELS,
     CONDITION_ORDER,
-    METRICS,
+    CONFIG_COLORS,
     METRIC_LABELS,
-    _CONFIG_COLORS,
-    _ordered_configs,
-    _seed_values,
-    _curve,
-    _finite,
+    METRICS,
+    curve,
+    is_finite,
+    ordered_configs,
+    seed_values,
 )
+from rararl_jax.rundir import RunDir
 
 
 def _fmt_steps(x: float, _pos: Any = None) -> str:
@@ -92,14 +93,14 @@ def plot_learning_curves(
         raise ValueError(f"no rows with condition {condition!r}")
     fig = Figure(figsize=(14, 4.2))
     axes = fig.subplots(1, 3)
-    configs = _ordered_configs(r["config"] for r in rows)
+    configs = ordered_configs(r["config"] for r in rows)
     for j, (ax, metric) in enumerate(zip(axes, METRICS)):
-        grouped = _seed_values(rows, metric)
+        grouped = seed_values(rows, metric)
         for k, cfg in enumerate(configs):
             if cfg not in grouped:
                 continue
-            steps, mean, band, _ = _curve(grouped[cfg])
-            color = _CONFIG_COLORS.get(cfg, f"C{k % 10}")
+            steps, mean, band, _ = curve(grouped[cfg])
+            color = CONFIG_COLORS.get(cfg, f"C{k % 10}")
             _plot_band(ax, steps, mean, band, label=cfg, color=color)
         _draw_xi(ax, xi, label=(j == 0))
         ax.set_title(METRIC_LABELS[metric], fontsize=11)
@@ -165,7 +166,7 @@ def plot_td_credit(
     Returns:
       The path written, or None (nothing written) if no row has TD values.
     """
-    td_rows = [r for r in rows if _finite(r.get("td_p")) or _finite(r.get("td_a"))]
+    td_rows = [r for r in rows if is_finite(r.get("td_p")) or is_finite(r.get("td_a"))]
     if condition is None:
         conds = {r["condition"] for r in td_rows}
         order = ["adversarial"] + [c for c in CONDITION_ORDER if c != "adversarial"]
@@ -175,16 +176,16 @@ def plot_td_credit(
         return None
     fig = Figure(figsize=(12, 4.2))
     axes = fig.subplots(1, 2)
-    configs = _ordered_configs(r["config"] for r in td_rows)
+    configs = ordered_configs(r["config"] for r in td_rows)
     for j, (ax, key, name) in enumerate(
         zip(axes, ("td_p", "td_a"), ("TD_P (protagonist)", "TD_A (adversary)"))
     ):
-        grouped = _seed_values(td_rows, key)
+        grouped = seed_values(td_rows, key)
         for k, cfg in enumerate(configs):
             if cfg in grouped:
-                steps, mean, band, _ = _curve(grouped[cfg])
+                steps, mean, band, _ = curve(grouped[cfg])
                 _plot_band(ax, steps, mean, band, label=cfg,
-                           color=_CONFIG_COLORS.get(cfg, f"C{k % 10}"))
+                           color=CONFIG_COLORS.get(cfg, f"C{k % 10}"))
         ax.axhline(0.0, color="black", lw=0.8, alpha=0.6)
         _draw_xi(ax, xi, label=(j == 0))
         ax.set_title(f"{name} per episode", fontsize=11)
@@ -265,39 +266,26 @@ def save_filmstrip_figure(
     """
     top = _as_frames(top_frames, "top_frames")
     bot = _as_frames(bottom_frames, "bottom_frames")
-    idx_top = _panel_indices(top.shape[0], max_panels)
-    idx_bot = _panel_indices(bot.shape[0], max_panels)
-    if panel_titles is None:
-        t_titles, b_titles = None, None
-    elif len(panel_titles) == 2 and not isinstance(panel_titles[0], str) and (
-        panel_titles[0] is None or isinstance(panel_titles[0], (list, tuple, np.ndarray))
-    ):
-        t_titles, b_titles = panel_titles
-    else:
-        t_titles = b_titles = panel_titles
-    titles = (
-        _row_titles(t_titles, top.shape[0], idx_top),
-        _row_titles(b_titles, bot.shape[0], idx_bot),
-    )
-    ncols = max(len(idx_top), len(idx_bot))
+    idx = (_panel_indices(top.shape[0], max_panels), _panel_indices(bot.shape[0], max_panels))
+    t_titles, b_titles = _split_titles(panel_titles)
+    titles = (_row_titles(t_titles, top.shape[0], idx[0]), _row_titles(b_titles, bot.shape[0], idx[1]))
+    ncols = max(len(idx[0]), len(idx[1]))
     aspect = max(top.shape[1] / top.shape[2], bot.shape[1] / bot.shape[2])
     panel_w = 1.7
     has_titles = any(any(t) for t in titles)
     fig = Figure(figsize=(0.5 + panel_w * ncols, 2 * (panel_w * aspect + (0.3 if has_titles else 0.1)) + 0.1))
     axes = np.atleast_2d(fig.subplots(2, ncols, squeeze=False))
-    for r, (frames, idx, label, ttl) in enumerate(
-        ((top, idx_top, top_label, titles[0]), (bot, idx_bot, bottom_label, titles[1]))
-    ):
+    for r, (frames, label) in enumerate(((top, top_label), (bot, bottom_label))):
         for c in range(ncols):
             ax = axes[r, c]
             ax.set_xticks([])
             ax.set_yticks([])
-            if c >= len(idx):
+            if c >= len(idx[r]):
                 ax.set_axis_off()
                 continue
-            ax.imshow(frames[idx[c]], interpolation="nearest")
-            if ttl[c]:
-                ax.set_title(ttl[c], fontsize=9)
+            ax.imshow(frames[idx[r][c]], interpolation="nearest")
+            if titles[r][c]:
+                ax.set_title(titles[r][c], fontsize=9)
             if c == 0:
                 ax.set_ylabel(label, fontsize=10)
     fig.subplots_adjust(left=0.5 / (0.5 + panel_w * ncols) + 0.005, right=0.995,
@@ -306,9 +294,37 @@ def save_filmstrip_figure(
     return _save(fig, path)
 
 
-# --------------------------------------------------------------------------- claims
+def _split_titles(panel_titles: Any) -> tuple[Any, Any]:
+    """(top titles, bottom titles) of :func:`save_filmstrip_figure`'s ``panel_titles``."""
+    if panel_titles is None:
+        return None, None
+    if len(panel_titles) == 2 and not isinstance(panel_titles[0], str) and (
+        panel_titles[0] is None or isinstance(panel_titles[0], (list, tuple, np.ndarray))
+    ):
+        return tuple(panel_titles)
+    return panel_titles, panel_titles
 
 
+def save_filmstrip(frames: Any, path: str | os.PathLike, num_panels: int = 8, scale: int = 2) -> str:
+    """Write ``num_panels`` evenly spaced frames side by side as one PNG (no labels).
+
+    Args:
+      frames: uint8 [T, H, W, 3] (e.g. :class:`rararl_jax.evaluate.Recording` frames of one episode).
+      path: output file.
+      num_panels: panels in the strip.
+      scale: nearest-neighbour upscaling factor.
+
+    Returns:
+      The path written.
+    """
+    from PIL import Image
+
+    frames = _as_frames(frames, "frames")
+    idx = np.linspace(0, len(frames) - 1, num_panels).round().astype(int)
+    strip = np.concatenate([np.pad(frames[i], ((2, 2), (2, 2), (0, 0))) for i in idx], axis=1)
+    img = Image.fromarray(strip)
+    img.resize((img.width * scale, img.height * scale), Image.NEAREST).save(os.fspath(path))
+    return os.fspath(path)
 
 
 _TRAINING_PANELS = (
@@ -329,7 +345,7 @@ def plot_training_curves(
     one line per seed with the seed mean in black, and a blue line at ``xi``.
 
     Args:
-      metrics_rows: rows written by :mod:`rararl_jax.runner` (keys ``seed``,
+      metrics_rows: rows of a run's metrics.jsonl (keys ``seed``,
         ``step`` and the panel metrics).
       path: output PNG.
       xi: step perturbations start, or None.
@@ -366,3 +382,11 @@ def plot_training_curves(
     fig.suptitle(f"training: {name}", fontsize=11)
     fig.subplots_adjust(left=0.05, right=0.99, top=0.84, bottom=0.17, wspace=0.25)
     return _save(fig, path)
+
+
+def plot_run(run_dir: str | os.PathLike) -> str:
+    """Draw a run directory's ``training.png`` from its metrics (:func:`plot_training_curves`)."""
+    run = RunDir(run_dir)
+    config = run.config()
+    return plot_training_curves(run.read_metrics(), run.training_png,
+                                xi=config.schedule.xi if config.perturbs else None)

@@ -16,9 +16,10 @@ The metrics are per-episode means over the evaluation episodes of that snapshot
 cumulative temporal value differences TD_P / TD_A, eqs. (vdiff_pro, vdiff_adv).
 
 Outputs follow the paper (Pan et al., ICRA 2019): Table 1 (best average
-catastrophe reward per episode, higher is better), the learning curves of
-Figs. 3-5 (three subplots, blue line at xi), the filmstrip of Fig. 6, and the
-four claims the paper draws from them.
+catastrophe reward per episode, higher is better) and the results index; the
+four claims the paper draws from them are checked in :mod:`rararl_jax.claims`.
+The grouping helpers (:func:`seed_values`, :func:`curve`) are shared with the
+figures.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ TABLE1_METRIC = (
     "training snapshots of the seed-mean catastrophe reward; ± is the std "
     "across seeds at that snapshot"
 )
-_CONFIG_COLORS = {
+CONFIG_COLORS = {
     "dqn": "tab:gray",
     "bsdqn": "tab:brown",
     "bsdqnrand": "tab:orange",
@@ -62,8 +63,6 @@ _CONFIG_COLORS = {
     "bsdqnadv": "tab:green",
     "bsdqnadvriskaverse": "tab:purple",
 }
-_PERTURB_TRAINED = ("bsdqnrand", "bsdqnrandriskaverse", "bsdqnadv", "bsdqnadvriskaverse")
-_RISK_PAIRS = (("bsdqnrandriskaverse", "bsdqnrand"), ("bsdqnadvriskaverse", "bsdqnadv"))
 
 
 # --------------------------------------------------------------------------- rows I/O
@@ -120,18 +119,18 @@ def load_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------- grouping
 
 
-def _ordered_configs(configs: Iterable[str]) -> list[str]:
+def ordered_configs(configs: Iterable[str]) -> list[str]:
     """Known configs in CONFIG_ORDER, then any others alphabetically."""
     present = set(configs)
     known = [c for c in CONFIG_ORDER if c in present]
     return known + sorted(present - set(CONFIG_ORDER))
 
 
-def _finite(x: Any) -> bool:
+def is_finite(x: Any) -> bool:
     return x is not None and isinstance(x, (int, float, np.number)) and math.isfinite(float(x))
 
 
-def _seed_values(
+def seed_values(
     rows: Iterable[Mapping[str, Any]], key: str, condition: str | None = None
 ) -> dict[str, dict[int, dict[int, tuple[float, float]]]]:
     """Group ``rows[key]`` as ``[config][step][seed] -> (mean, episode std)``.
@@ -144,10 +143,10 @@ def _seed_values(
         if condition is not None and r["condition"] != condition:
             continue
         v = r.get(key)
-        if not _finite(v):
+        if not is_finite(v):
             continue
         s = r.get(f"{key}_std", 0.0)
-        s = float(s) if _finite(s) else 0.0
+        s = float(s) if is_finite(s) else 0.0
         acc[r["config"]][int(r["step"])][int(r["seed"])].append((float(v), s))
     out: dict = {}
     for cfg, by_step in acc.items():
@@ -160,7 +159,7 @@ def _seed_values(
     return out
 
 
-def _curve(by_step: Mapping[int, Mapping[int, tuple[float, float]]]):
+def curve(by_step: Mapping[int, Mapping[int, tuple[float, float]]]):
     """Seed-mean curve and band over steps.
 
     Returns:
@@ -202,14 +201,14 @@ def table1(rows: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, A
     cond_order = [c for c in CONDITION_ORDER if c in conditions] + sorted(
         conditions - set(CONDITION_ORDER)
     )
-    grouped = {cond: _seed_values(rows, "catastrophe", cond) for cond in cond_order}
+    grouped = {cond: seed_values(rows, "catastrophe", cond) for cond in cond_order}
     table: dict[str, dict[str, dict[str, Any]]] = {}
-    for cfg in _ordered_configs(r["config"] for r in rows):
+    for cfg in ordered_configs(r["config"] for r in rows):
         for cond in cond_order:
             by_step = grouped[cond].get(cfg)
             if not by_step:
                 continue
-            steps, mean, _, _ = _curve(by_step)
+            steps, mean, _, _ = curve(by_step)
             i = int(np.argmax(mean))
             seed_means = np.array([m for m, _ in by_step[int(steps[i])].values()])
             table.setdefault(cfg, {})[cond] = {
@@ -242,7 +241,7 @@ def table1_markdown(table: Mapping[str, Mapping[str, Mapping[str, Any]]], captio
     Returns:
       The markdown text, ending with a newline.
     """
-    configs = _ordered_configs(table)
+    configs = ordered_configs(table)
     best_per_col = {}
     for cond in CONDITION_ORDER:
         vals = [round(table[c][cond]["best"], 2) for c in configs if cond in table[c]]
@@ -305,116 +304,6 @@ def write_table1(
     return md_path, csv_path
 
 
-# --------------------------------------------------------------------------- figures
-
-
-def _best(table: Mapping, cfg: str, cond: str) -> float | None:
-    e = table.get(cfg, {}).get(cond)
-    return None if e is None else float(e["best"])
-
-
-def _majority(wins: int, total: int) -> bool:
-    return wins * 2 > total
-
-
-def _pairwise_claim(table: Mapping, pairs: Sequence[tuple[str, str, str]], claim: str) -> dict:
-    """A claim that ``better`` beats ``worse`` (strictly) under ``cond`` for most ``pairs``."""
-    parts, wins, total, missing = [], 0, 0, []
-    for better, worse, cond in pairs:
-        a, b = _best(table, better, cond), _best(table, worse, cond)
-        if a is None or b is None:
-            name = f"{better if a is None else worse}/{cond}"
-            if name not in missing:
-                missing.append(name)
-            continue
-        ok = a > b
-        total += 1
-        wins += ok
-        parts.append(f"{cond}: {better} {a:.2f} {'>' if ok else '<='} {worse} {b:.2f}")
-    ev = f"{wins}/{total} comparisons: " + "; ".join(parts) if total else "needed configs missing"
-    if missing:
-        ev += f" (missing: {', '.join(missing)})"
-    return {"claim": claim, "holds": _majority(wins, total) if total else None, "evidence": ev}
-
-
-def summarize_claims(table: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[dict[str, Any]]:
-    """Check the paper's four robustness claims against a Table 1.
-
-    Comparisons use "best" catastrophe reward (higher is better). Claims (a)-(c)
-    hold when strictly more than half of the available comparisons agree; (d)
-    when bsdqnadvriskaverse is strictly better than every other config (a tie
-    for the best, e.g. all at 0.00, does not single it out, so it does not hold).
-
-      (a) adversarial perturbation is stronger than random: adversarial < random
-          for most configs.
-      (b) training with perturbation improves robustness: bsdqnrand, bsdqnadv and
-          their risk-averse variants beat bsdqn under random and adversarial tests.
-      (c) the risk terms improve robustness: bsdqnrandriskaverse > bsdqnrand and
-          bsdqnadvriskaverse > bsdqnadv under random and adversarial tests.
-      (d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack.
-
-    Args:
-      table: output of ``table1``.
-
-    Returns:
-      Four dicts ``{"claim": str, "holds": bool | None, "evidence": str}``;
-      ``holds`` is None when the configs a claim needs are missing.
-    """
-    claims = []
-
-    # (a)
-    parts, wins = [], 0
-    for cfg in _ordered_configs(table):
-        adv, rnd = _best(table, cfg, "adversarial"), _best(table, cfg, "random")
-        if adv is None or rnd is None:
-            continue
-        ok = adv < rnd
-        wins += ok
-        parts.append(f"{cfg}: adv {adv:.2f} {'<' if ok else '>='} random {rnd:.2f}")
-    total = len(parts)
-    claims.append({
-        "claim": "(a) Adversarial perturbation is stronger than random perturbation "
-                 "(adversarial catastrophe < random catastrophe for most configs).",
-        "holds": _majority(wins, total) if total else None,
-        "evidence": (f"{wins}/{total} configs: " + "; ".join(parts)) if total
-        else "no config has both random and adversarial results",
-    })
-
-    # (b)
-    pairs = [(cfg, "bsdqn", cond) for cond in ("random", "adversarial") for cfg in _PERTURB_TRAINED]
-    claims.append(_pairwise_claim(
-        table, pairs,
-        "(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and "
-        "their risk-averse variants beat bsdqn under random and adversarial tests)."))
-
-    # (c)
-    pairs = [(risk, plain, cond) for risk, plain in _RISK_PAIRS for cond in ("random", "adversarial")]
-    claims.append(_pairwise_claim(
-        table, pairs,
-        "(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, "
-        "bsdqnadvriskaverse > bsdqnadv under random and adversarial tests)."))
-
-    # (d)
-    target = _best(table, "bsdqnadvriskaverse", "adversarial")
-    others = {c: _best(table, c, "adversarial") for c in _ordered_configs(table)
-              if c != "bsdqnadvriskaverse" and _best(table, c, "adversarial") is not None}
-    if target is None or not others:
-        holds, ev = None, "bsdqnadvriskaverse or every other config lacks adversarial results"
-    else:
-        best_other = max(others, key=others.get)
-        holds = bool(target > others[best_other])
-        tie = " (a tie, not a win)" if target == others[best_other] else ""
-        ev = (f"bsdqnadvriskaverse {target:.2f} vs best other {best_other} "
-              f"{others[best_other]:.2f}{tie}; all: " +
-              ", ".join(f"{c} {v:.2f}" for c, v in others.items()))
-    claims.append({
-        "claim": "(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack.",
-        "holds": holds,
-        "evidence": ev,
-    })
-    return claims
-
-
 # --------------------------------------------------------------------------- index
 
 
@@ -423,7 +312,7 @@ def _holds_word(h: bool | None) -> str:
 
 
 def _fmt_wall(v: Any) -> str:
-    if not _finite(v):
+    if not is_finite(v):
         return str(v)
     s = float(v)
     h, rem = divmod(s, 3600)
@@ -445,7 +334,7 @@ def write_index(
       out_dir: folder of the report, created if needed; figure links are made
         relative to it.
       table: output of ``table1``.
-      claims: output of ``summarize_claims``.
+      claims: output of :func:`rararl_jax.claims.summarize_claims`.
       figures: caption -> PNG path (absolute, or relative to the cwd).
       meta: run metadata. Known keys: ``date`` (default: now, UTC), ``machine``
         (default: this host), ``wall_time_s`` (seconds) or ``wall_time``,

@@ -1,10 +1,12 @@
 """The paper's pipeline in one command: train six configs, evaluate, write Table 1 and figures.
 
 ``python -m rararl_jax.reproduce --scale {smoke,cpu,paper} [--seeds S] [--out DIR]``
+(the CLI is :func:`rararl_jax.cli.reproduce_main`)
 
 1. trains ``dqn, bsdqn, bsdqnrand, bsdqnrandriskaverse, bsdqnadv,
    bsdqnadvriskaverse`` (seeds vmapped) into ``OUT/runs/NAME`` (a run that is
-   already complete is reused, a partial one resumed);
+   already complete is reused, one with a checkpoint resumed: see
+   :meth:`rararl_jax.rundir.RunDir.is_complete`);
 2. evaluates every policy snapshot of every config under no, random and
    adversarial perturbation, the adversary being the final trained adversary
    of ``bsdqnadvriskaverse`` (seed 0), as the paper does;
@@ -21,7 +23,6 @@ acting after every K protagonist actions instead of 10: ``OUT/stress-K/``) and
 
 from __future__ import annotations
 
-import argparse
 import datetime as dt
 import json
 import os
@@ -33,20 +34,17 @@ from typing import Any, Callable, Sequence
 import jax
 import numpy as np
 
-from rararl_jax import checkpoint as ckpt
+from rararl_jax import build
 from rararl_jax import evaluate as ev
 from rararl_jax import figures, report
-from rararl_jax.config import CONFIG_NAMES, SCALE_NAMES, ConfigError, load_config
-from rararl_jax.runner import enable_compilation_cache, run
+from rararl_jax.claims import summarize_claims
+from rararl_jax._xla import enable_compilation_cache
+from rararl_jax.config import CONFIG_NAMES, load_config
+from rararl_jax.rundir import RunDir
+from rararl_jax.runner import run
 
 ADV_SOURCE = "bsdqnadvriskaverse"
 ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")
-
-
-def _is_complete(run_dir: Path) -> bool:
-    if not (run_dir / "training.png").exists():
-        return False
-    return bool(ckpt.list_snapshots(run_dir / "snapshots"))
 
 
 def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
@@ -54,14 +52,16 @@ def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
     """Train every config (skipping complete runs, resuming partial ones); wall seconds per config."""
     walls = {}
     for name in configs:
-        run_dir = out / "runs" / name
-        if _is_complete(run_dir):
-            log(f"[{name}] already trained in {run_dir}")
+        run_dir = RunDir(out / "runs" / name)
+        if run_dir.is_complete():
+            log(f"[{name}] already trained in {run_dir.path}")
             continue
         t = time.perf_counter()
-        partial = (run_dir / "checkpoints").exists() and any((run_dir / "checkpoints").iterdir())
+        partial = run_dir.has_checkpoints()
         config = None if partial else load_config(name, scale, overrides)
-        run(config, run_dir, num_seeds=seeds, resume=partial, log=log)
+        result = run(config, run_dir.path, num_seeds=seeds, resume=partial, log=log)
+        if not result.interrupted:
+            figures.plot_run(run_dir.path)
         walls[name] = time.perf_counter() - t
     return walls
 
@@ -70,18 +70,21 @@ def filmstrip(protagonist_run: Path, adversary: Any, path: Path,
               steps: int = 120, perturb_every: int | None = None) -> str:
     """Fig. 6: one protagonist, top row with the adversary, bottom with random perturbation.
 
-    ``adversary``: ``(config, params)`` of a trained adversary or a scripted adversary's name.
+    ``adversary``: a trained adversary (:class:`~rararl_jax.evaluate.TrainedAgent`) or a
+    scripted adversary's name. The protagonist is seed 0 of the run's last snapshot, with its lambda.
     """
-    config, _, snaps = ev.load_run(protagonist_run)
-    params = jax.tree.map(lambda x: np.asarray(x)[0], ckpt.load_snapshot(snaps[-1][1])["protagonist"])
-    env = ev.build_env(config, max_steps=steps)
-    prot = ev.network_actor(config, "protagonist", params)
+    run_dir = RunDir(protagonist_run)
+    config = run_dir.config()
+    params = jax.tree.map(lambda x: np.asarray(x)[0], run_dir.load_snapshot()["protagonist"])
+    lam = ev.run_hparams(run_dir, config)["protagonist"].risk_lambda[0]
+    env = build.build_env(config, max_steps=steps)
+    prot = ev.network_actor(config, "protagonist", params, lam)
     rows = []
     for pert in (ev.adversary_actor(adversary, env), ev.random_actor()):
-        _, (frames, actors) = ev.run_episodes(env, prot, pert, jax.random.key(ev.EVAL_SEED),
-                                              num_episodes=1, max_steps=steps, record=True,
-                                              perturb_every=perturb_every or config.eval.perturb_every)
-        rows.append((np.asarray(frames)[:, 0], np.asarray(actors)[:, 0]))
+        _, rec = ev.run_episodes(env, prot, pert, jax.random.key(ev.EVAL_SEED), num_episodes=1,
+                                 max_steps=steps, record=True,
+                                 perturb_every=perturb_every or config.eval.perturb_every)
+        rows.append((np.asarray(rec.frames)[:, 0], np.asarray(rec.actors)[:, 0]))
     frames_top, frames_bottom = rows[0][0], rows[1][0]
     titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
     top = adversary.replace("_", " ") if ev.is_scripted(adversary) else "trained adversary"
@@ -108,7 +111,7 @@ def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int
     figs["filmstrip"] = filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png",
                                   perturb_every=perturb_every)
     table = report.table1(rows)
-    claims = report.summarize_claims(table)
+    claims = summarize_claims(table)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     return Path(report.write_index(out, table=table, claims=claims, figures=figs, meta=meta))
 
@@ -168,31 +171,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     return index
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rararl_jax.reproduce``."""
-    from rararl_jax.cli import _guard
+if __name__ == "__main__":  # ``python -m rararl_jax.reproduce``: the CLI lives in rararl_jax.cli
+    from rararl_jax.cli import reproduce_main
 
-    p = argparse.ArgumentParser(prog="python -m rararl_jax.reproduce",
-                                description="Train the six configs, evaluate them, write Table 1 and figures.")
-    p.add_argument("--scale", default="cpu", help=f"one of {', '.join(SCALE_NAMES)} (default cpu)")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--out", default=None, help="results directory (default results/SCALE)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--stress-every", type=int, default=None, metavar="K",
-                   help="also evaluate with one perturbation after every K protagonist actions")
-    p.add_argument("--wall-seeker", action="store_true",
-                   help="also evaluate with the scripted wall seeker as the adversary")
-    args = p.parse_args(argv)
-
-    def go() -> int:
-        if args.scale not in SCALE_NAMES:
-            raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
-        reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
-                  stress_every=args.stress_every, wall_seeker=args.wall_seeker)
-        return 0
-
-    return _guard(go)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(reproduce_main())

@@ -1,18 +1,21 @@
-"""One turn-taking step, shared by training and evaluation.
+"""The turn step shared by training, evaluation and the filmstrips: who acts, acting, stepping, episode sums.
 
-Who acts (the turn schedule's actor id), on which values (protagonist
-Q - lambda Var, adversary Q + lambda Var, a uniformly random perturber or a
-scripted policy), and the env step itself live here, so the trainer and the
-evaluator cannot drift apart.
+One :func:`turn` takes a batch of envs one step under schedule Xi: it asks
+:func:`rararl_jax.schedule.actor_at` who acts, lets that actor choose the
+actions and steps every env (vmapped). The trainer (``train.py``) calls it
+with actors built from its learning agents, the evaluator (``evaluate.py``)
+with greedy ones; :class:`EpisodeSums` keeps the per-episode sums of
+eqs. (1)-(3) and the catastrophe reward for both.
 
-Actor ids come from :mod:`rararl_jax.schedule`: ``PROTAGONIST`` (0),
-``ADVERSARY`` (1), ``RANDOM`` (2) and ``NO_ACTOR`` (-1, an env whose state is
-done: the next-step auto-reset ignores the action).
+An :class:`Actor` is anything that acts on a batch of env states: a network
+(:func:`network_actor`: Q - lambda Var for the protagonist, eq. (1),
+Q + lambda Var for the adversary, eq. (2)), the uniformly random perturber
+(:func:`random_actor`) or a scripted policy (:func:`scripted_actor`).
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import chex
 import flax.struct
@@ -21,100 +24,146 @@ import jax.numpy as jnp
 
 from rararl_jax import schedule
 from rararl_jax.agent import ensemble
+from rararl_jax.env import NUM_ACTIONS
 
 Array = jax.Array
+# act(key, batched env State) -> actions [B] int32
+ActFn = Callable[[Array, Any], Array]
+# value(batched obs) -> V*(s) [B]
+ValueFn = Callable[[Array], Array]
+
+
+class Actor(NamedTuple):
+    """A policy that takes turns: how it acts, and optionally its value V*(s).
+
+    Attributes:
+      act: ``act(key, env_state) -> actions [B] int32`` for a batched env state.
+      value: ``value(obs [B, ...]) -> [B]``, or None (random and scripted actors).
+    """
+
+    act: ActFn
+    value: ValueFn | None = None
+
+
+def network_actor(apply_fn: Callable[[Any, Array], Array], params: Any, risk_lambda: Array | float,
+                  sign: float, *, heads: Array | None = None, epsilon: Array | float = 0.0) -> Actor:
+    """An ensemble-DQN agent as an :class:`Actor` (eqs. (1)-(2), Sec. IV-B's head choice).
+
+    Args:
+      apply_fn: ``apply_fn(params, obs) -> q [B, k, A]``.
+      params: network parameters.
+      risk_lambda: lambda of eq. (1)/(2) (scalar, traced ok).
+      sign: ``ensemble.RISK_AVERSE`` (protagonist) or ``RISK_SEEKING`` (adversary).
+      heads: the episode's drawn head per env [B] int32 (training); None acts on
+        the head mean (testing).
+      epsilon: exploration rate (scalar, traced ok).
+
+    Returns:
+      An :class:`Actor` acting epsilon-greedily on the risk-adjusted values,
+      with ``value(obs) = max_a`` of the head mean.
+    """
+
+    def act(key, env_state):
+        q = apply_fn(params, env_state.obs)
+        chex.assert_rank(q, 3)
+        use_mean = heads is None
+        idx = jnp.zeros((q.shape[0],), jnp.int32) if use_mean else heads
+        values = ensemble.action_values(q, idx, risk_lambda, sign, use_mean)
+        return ensemble.epsilon_greedy(key, values, epsilon)
+
+    def value(obs):
+        return jnp.max(ensemble.head_mean(apply_fn(params, obs)), axis=-1)
+
+    return Actor(act, value)
+
+
+def random_actor(num_actions: int = NUM_ACTIONS) -> Actor:
+    """The uniformly random perturber: one uniform action [B] int32 per env."""
+    return Actor(lambda key, env_state: jax.random.randint(
+        key, (env_state.obs.shape[0],), 0, num_actions, dtype=jnp.int32))
+
+
+def scripted_actor(policy_fn: Callable, env: Any) -> Actor:
+    """A scripted policy ``policy_fn(key, car_state, env) -> action`` (rararl_jax.env.scripted) as an Actor."""
+
+    def act(key, env_state):
+        keys = jax.random.split(key, env_state.obs.shape[0])
+        return jax.vmap(lambda k, ps: policy_fn(k, ps, env))(keys, env_state.pipeline_state)
+
+    return Actor(act)
+
+
+class Turn(NamedTuple):
+    """What one :func:`turn` did.
+
+    Attributes:
+      who: int32 scalar, the actor id whose turn it was.
+      actors: int32 [N], ``who`` where the env acted, ``NO_ACTOR`` where its
+        state was done (an auto-reset env then only resets; the action is ignored).
+      actions: int32 [N], the actions applied.
+      state: the envs' state after the step.
+    """
+
+    who: Array
+    actors: Array
+    actions: Array
+    state: Any
+
+
+def turn(env: Any, turns: schedule.Turns, step: Array, env_state: Any, protagonist: Actor,
+         perturber: Actor | None, keys: tuple[Array, Array]) -> Turn:
+    """One step of a batch of envs under schedule Xi (Algorithm 1's inner loop, one step).
+
+    Args:
+      env: the env (``env.step`` is vmapped over the batch).
+      turns: the schedule; ``turns.perturber`` is the id of the perturber's turns.
+      step: the schedule's clock (int32 scalar, traced ok).
+      env_state: batched env state [N, ...].
+      protagonist: the actor of the protagonist's turns.
+      perturber: the actor of the perturbation turns (None if ``turns`` has none).
+      keys: (key of a protagonist turn, key of a perturber turn).
+
+    Returns:
+      :class:`Turn`. Only the actor whose turn it is chooses actions
+      (``lax.cond``; under a batched ``step`` both are computed and selected).
+    """
+    who = schedule.actor_at(step, turns)
+    if perturber is None or turns.perturber is None:
+        actions = protagonist.act(keys[0], env_state)
+    else:
+        actions = jax.lax.cond(who == turns.perturber,
+                               lambda s: perturber.act(keys[1], s),
+                               lambda s: protagonist.act(keys[0], s), env_state)
+    actors = jnp.where(env_state.done > 0, schedule.NO_ACTOR, who).astype(jnp.int32)
+    return Turn(who, actors, actions, jax.vmap(env.step)(env_state, actions))
+
+
+#: Per-episode sums kept by training and evaluation: eqs. (1)-(3) and the catastrophe reward.
+EPISODE_SUMS = ("reward", "total_progress", "pure_progress", "catastrophe")
 
 
 @flax.struct.dataclass
-class Policy:
-    """What one learning agent needs to act: its Q function and its risk settings.
+class EpisodeSums:
+    """Running sums of each env's current episode, [N] float32: ``EPISODE_SUMS`` and its length."""
 
-    Attributes:
-      params: network parameters.
-      risk_lambda: lambda of eq. (1)/(2) (a traced scalar, sweepable).
-      sign: -1 for the risk-averse protagonist (eq. 1), +1 for the risk-seeking
-        adversary (eq. 2). Static.
-    """
+    reward: Array
+    total_progress: Array
+    pure_progress: Array
+    catastrophe: Array
+    length: Array
 
-    params: Any
-    risk_lambda: Array
-    sign: float = flax.struct.field(pytree_node=False, default=-1.0)
-
-
-def agent_actions(
-    key: Array,
-    apply_fn: Callable[[Any, Array], Array],
-    policy: Policy,
-    obs: Array,
-    heads: Array,
-    epsilon: Array,
-    use_mean: bool,
-) -> Array:
-    """Epsilon-greedy actions of one ensemble agent for a batch of observations.
-
-    Args:
-      key: PRNG key.
-      apply_fn: ``apply_fn(params, obs) -> q`` with q of shape [B, k, A].
-      policy: the agent's parameters and risk term.
-      obs: observations [B, ...].
-      heads: the episode's drawn head per env [B] int32 (ignored if use_mean).
-      epsilon: exploration rate (scalar).
-      use_mean: act on the head mean (testing) instead of the drawn head (training).
-
-    Returns:
-      actions [B] int32.
-    """
-    q = apply_fn(policy.params, obs)
-    chex.assert_rank(q, 3)
-    values = ensemble.action_values(q, heads, policy.risk_lambda, policy.sign, use_mean)
-    return ensemble.epsilon_greedy(key, values, epsilon)
-
-
-def random_actions(key: Array, batch: int, num_actions: int) -> Array:
-    """Uniformly random actions [batch] int32 (the random perturber)."""
-    return jax.random.randint(key, (batch,), 0, num_actions, dtype=jnp.int32)
-
-
-def perturbation_actor(perturbation: str) -> int:
-    """Actor id that takes the perturbation turns for a config's ``schedule.perturbation``."""
-    return {"adversary": schedule.ADVERSARY, "random": schedule.RANDOM}.get(
-        perturbation, schedule.PROTAGONIST
-    )
-
-
-def turn_actor(step: Array, xi: int, m: int, n: int, perturber: int) -> Array:
-    """Actor id for the global env step ``step`` under schedule Xi (xi, m, n).
-
-    Returns PROTAGONIST before xi and on the m protagonist steps of each cycle,
-    ``perturber`` (ADVERSARY or RANDOM) on the n others. With
-    ``perturber == PROTAGONIST`` (no perturbation) always PROTAGONIST.
-    """
-    slot = schedule.actor_at(step, xi, m, n, perturber != schedule.PROTAGONIST)
-    return jnp.where(slot == schedule.PROTAGONIST, schedule.PROTAGONIST, perturber).astype(
-        jnp.int32
-    )
-
-
-def env_actors(actor: Array, done: Array) -> Array:
-    """Per-env actor ids [N]: ``actor`` where the env acts, NO_ACTOR where it only resets."""
-    return jnp.where(done > 0, schedule.NO_ACTOR, actor).astype(jnp.int32)
-
-
-def step_envs(env: Any, env_state: Any, actions: Array) -> Any:
-    """Step a batch of envs (vmapped over the leading axis) with the chosen actions."""
-    return jax.vmap(env.step)(env_state, actions)
-
-
-# Per-episode sums kept by training and evaluation: eqs. (1)-(3) and the catastrophe reward.
-EPISODE_SUMS = ("reward", "total_progress", "pure_progress", "catastrophe")
+    @classmethod
+    def zeros(cls, n: int) -> EpisodeSums:
+        z = jnp.zeros((n,), jnp.float32)
+        return cls(z, z, z, z, z)
 
 
 def add_step(acc: Any, metrics: dict, weight: Array) -> Any:
     """Add one step's reward metrics (``EPISODE_SUMS``) and length, times ``weight``, to ``acc``.
 
     Args:
-      acc: a flax dataclass or NamedTuple with fields ``EPISODE_SUMS`` and
-        ``length`` (other fields are left as they are), arrays [N].
+      acc: :class:`EpisodeSums`, or any flax dataclass / NamedTuple with fields
+        ``EPISODE_SUMS`` and ``length`` (other fields are left as they are), arrays [N].
       metrics: the env step's ``state.metrics``.
       weight: [N] float, 0 where this step does not count (a reset step, or an
         episode that is already over).
@@ -125,3 +174,13 @@ def add_step(acc: Any, metrics: dict, weight: Array) -> Any:
     fields = {k: getattr(acc, k) + weight * metrics[k] for k in EPISODE_SUMS}
     fields["length"] = acc.length + weight
     return acc.replace(**fields) if hasattr(acc, "replace") else acc._replace(**fields)
+
+
+def finish_episodes(acc: EpisodeSums, done: Array) -> tuple[EpisodeSums, EpisodeSums]:
+    """Close the episodes that ended (``done`` [N]): ``(sums kept running, sums of the ended ones)``.
+
+    The ended envs' sums move to the second value (zeros elsewhere) and restart
+    at 0 in the first (an auto-reset env begins a new episode).
+    """
+    ended = done.astype(jnp.float32)
+    return jax.tree.map(lambda x: x * (1.0 - ended), acc), jax.tree.map(lambda x: x * ended, acc)

@@ -1,15 +1,8 @@
-"""The host loop around the jitted trainer: chunks, progress, metrics, checkpoints.
+"""The host loop around the jitted trainer: chunks, progress, metrics rows, checkpoints, snapshots.
 
 :func:`run` is what ``python -m rararl_jax.train`` calls, and what notebooks
-and ``reproduce`` call too. A run directory holds::
-
-    RUN/config.yaml        the resolved config
-    RUN/run.json           seeds and other run-level facts
-    RUN/metrics.jsonl      one row per chunk and seed
-    RUN/checkpoints/STEP   full resumable state (latest `train.keep_checkpoints`), after every
-                           chunk or every `train.checkpoint_every` steps
-    RUN/snapshots/STEP     policy-only parameters every `train.snapshot_every` steps
-    RUN/training.png       the learning curve, written at the end
+and ``reproduce`` call too. What it writes, and where, is
+:class:`rararl_jax.rundir.RunDir`'s business.
 
 Ctrl-C finishes the running chunk, saves a checkpoint and exits; a second
 Ctrl-C stops at once (the previous checkpoint stays intact).
@@ -18,11 +11,8 @@ Ctrl-C stops at once (the previous checkpoint stays intact).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 import signal
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -30,50 +20,17 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from rararl_jax import checkpoint as ckpt
-from rararl_jax import sweep
-from rararl_jax.config import Config, ConfigError, load_saved_config, save_config
-from rararl_jax.train import TrainState, epsilon_at, make_train, summarize_chunk
-
-
-class RunError(RuntimeError):
-    """A problem with the run directory or its contents, in one line."""
-
-
-def default_cache_dir() -> Path:
-    """Where JAX's persistent compilation cache lives (``RARARL_CACHE_DIR`` overrides)."""
-    env = os.environ.get("RARARL_CACHE_DIR")
-    if env:
-        return Path(env)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "rararl_jax" / "xla"
-
-
-def enable_compilation_cache(path: Path | None = None) -> Path | None:
-    """Turn on JAX's persistent compilation cache so a second launch skips compiling."""
-    path = default_cache_dir() if path is None else Path(path)
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return None
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    return path
+from rararl_jax import build, schedule, sweep
+from rararl_jax._xla import enable_compilation_cache
+from rararl_jax.config import Config, ConfigError
+from rararl_jax.rundir import RunDir, RunError, final_step
+from rararl_jax.train import AGENT_NAMES, TrainState, make_train, summarize_chunk
 
 
 def _count_files(path: Path | None) -> int:
     if path is None or not path.exists():
         return 0
     return sum(1 for _ in path.rglob("*") if _.is_file())
-
-
-def _check_writable(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
-            pass
-    except OSError as err:
-        raise RunError(f"output directory {out} is not writable ({err.strerror or err})") from None
 
 
 def _fmt_time(seconds: float) -> str:
@@ -85,8 +42,8 @@ def _fmt_time(seconds: float) -> str:
     return f"{h}h{m:02d}m" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
 
 
-def _fmt(x: float, spec: str = ".2f") -> str:
-    return format(x, spec) if math.isfinite(x) else "-"
+def _fmt(x: float | None, spec: str = ".2f") -> str:
+    return format(x, spec) if x is not None and math.isfinite(x) else "-"
 
 
 @dataclasses.dataclass
@@ -128,28 +85,39 @@ class _Interrupt:
         return False
 
 
-def _seed_rows(config: Config, chunk: int, metrics: Any, counters: Any, seconds: float,
-               steps_per_s: float, num_seeds: int) -> list[dict[str, Any]]:
+def policy_params(state: TrainState) -> dict[str, Any]:
+    """The learning agents' acting parameters ``{name: params}`` (what a policy snapshot holds)."""
+    return {name: agent.params for name, agent in state.agents.items()}
+
+
+def _seed_row(config: Config, agents: build.Agents, chunk: int, m: Any, c: Any,
+              updates: dict[str, Any]) -> dict[str, Any]:
+    """One seed's metrics row from host values: chunk metrics ``m``, counters ``c``, learners' update counts."""
+    step = int(c.env_steps)
+    eps = {a.name: round(float(a.epsilon(step)), 4) for a in agents.learners}
+    return {
+        "config": config.name,
+        "scale": config.scale,
+        "chunk": chunk,
+        "step": step,
+        "epsilon": eps.get("protagonist"),
+        "adversary_epsilon": eps.get("adversary"),
+        "iterations": int(c.iterations),
+        "episodes": int(c.episodes),
+        **{f"{name}_steps": int(c.actor_steps[i]) for i, name in enumerate(schedule.ACTOR_NAMES)},
+        **{f"{name}_updates": int(updates.get(name, 0)) for name in AGENT_NAMES},
+        **summarize_chunk(m),
+    }
+
+
+def _rows(config: Config, agents: build.Agents, chunk: int, host: tuple, seconds: float,
+          steps_per_s: float, num_seeds: int) -> list[dict[str, Any]]:
+    """One metrics row per seed; ``host`` = (metrics, counters, update counts) with a leading seed axis."""
     rows = []
     for s in range(num_seeds):
-        m = jax.tree.map(lambda x: np.asarray(x)[s], metrics)
-        c = jax.tree.map(lambda x: int(np.asarray(x)[s]), counters)
-        step = c.env_steps
-        eps_p, eps_a = epsilon_at(config, step)
-        row = {
-            "config": config.name,
-            "scale": config.scale,
-            "seed": config.seed + s,
-            "chunk": chunk,
-            "step": step,
-            "wall_seconds": round(seconds, 3),
-            "steps_per_s": round(steps_per_s, 1),
-            "epsilon": round(eps_p, 4),
-            "adversary_epsilon": round(eps_a, 4) if config.learns_adversary else None,
-            **{k: v for k, v in dataclasses.asdict(c).items() if k != "env_steps"},
-            **summarize_chunk(m),
-        }
-        rows.append(row)
+        m, c, updates = jax.tree.map(lambda x: np.asarray(x)[s], host)
+        rows.append({"seed": config.seed + s, "wall_seconds": round(seconds, 3),
+                     "steps_per_s": round(steps_per_s, 1), **_seed_row(config, agents, chunk, m, c, updates)})
     return rows
 
 
@@ -159,50 +127,78 @@ def _progress_line(config: Config, chunk: int, n_chunks: int, rows: list[dict], 
         return float(np.mean(vals)) if vals else float("nan")
 
     r0 = rows[0]
-    total = n_chunks * config.chunk_iters * config.env.num_envs
     phase = "perturbed" if (config.perturbs and r0["step"] > config.schedule.xi) else "protagonist-only"
     return (
-        f"[{config.name}] chunk {chunk}/{n_chunks} | steps {r0['step']:,}/{total:,} | "
-        f"{r0['steps_per_s']:,.0f} steps/s | eps {r0['epsilon']:.3f} | "
+        f"[{config.name}] chunk {chunk}/{n_chunks} | steps {r0['step']:,}/{final_step(config):,} | "
+        f"{r0['steps_per_s']:,.0f} steps/s | eps {_fmt(r0['epsilon'], '.3f')} | "
         f"return {_fmt(mean('episode_return'))} | progress {_fmt(mean('total_progress'))} | "
         f"cat/ep {_fmt(mean('catastrophe'))} | loss {_fmt(mean('protagonist_loss'), '.4f')} | "
         f"{phase} | ETA {_fmt_time(eta)}"
     )
 
 
-def _jsonable(value: Any) -> Any:
-    """NaN/inf become null so that metrics.jsonl is strict JSON."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int) -> tuple[Config, int]:
+    """Check the run directory for a fresh run or a resume; the config and seed count to run."""
+    if resume:
+        if not run.is_run():
+            raise RunError(f"cannot resume: {run.path} has no config.yaml (not a run directory)")
+        saved = run.config()
+        if config is not None and config != saved:
+            raise RunError(f"cannot resume: the given config differs from {run.config_file}")
+        config, num_seeds = saved, int(run.info().get("num_seeds", num_seeds))
+    else:
+        if config is None:
+            raise ConfigError("a config is needed unless resuming")
+        if run.has_checkpoints():
+            raise RunError(f"{run.path} already holds checkpoints; pass --resume or choose another --out")
+    run.check_writable()
+    if num_seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1; got {num_seeds}")
+    return config, num_seeds
 
 
-def _write_rows(path: Path, rows: list[dict[str, Any]]) -> None:
-    with path.open("a") as f:
-        for r in rows:
-            f.write(json.dumps({k: _jsonable(v) for k, v in r.items()}) + "\n")
+def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, sharded: bool,
+             log: Callable[[str], None]) -> tuple[Any, float]:
+    """Compile the seed-vmapped chunk (from JAX's persistent cache when it is there); the time taken."""
+    cache = enable_compilation_cache()
+    files_before = _count_files(cache)
+    t0 = time.perf_counter()
+    compiled = chunk_v.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    cached = cache is not None and _count_files(cache) == files_before
+    log(f"[{config.name}] compiled train_chunk in {compile_s:.1f}s "
+        f"({'from the persistent cache' if cached else 'fresh compile, now cached'}"
+        f"{': ' + str(cache) if cache else ''}); {num_seeds} seed(s) on "
+        f"{len(jax.devices())} device(s){', sharded' if sharded else ''}")
+    return compiled, compile_s
 
 
-def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
-    """All rows of ``RUN/metrics.jsonl``."""
-    path = Path(run_dir) / "metrics.jsonl"
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+def _start(config: Config, run: RunDir, fns: Any, num_seeds: int, resume: bool, hparams: Any,
+           checkpointer: Any, log: Callable[[str], None]) -> tuple[Any, int, bool]:
+    """The first state: fresh (and the run directory created), or restored; its chunk; sharded or not."""
+    init_v, _ = sweep.vmap_seeds(fns.init, fns.train_chunk)
+    sharding = sweep.seed_sharding(num_seeds)
+    keys = sweep.shard(sweep.seed_keys(config.seed, num_seeds), sharding)
+    state = init_v(keys) if hparams is None else init_v(keys, sweep.shard(hparams, sharding))
+    state = sweep.shard(state, sharding)
+    if not resume:
+        run.create(config, {
+            "config": config.name, "scale": config.scale, "num_seeds": num_seeds,
+            "seeds": [config.seed + i for i in range(num_seeds)],
+            "devices": [str(d) for d in jax.devices()],
+            "sharded": sharding is not None,
+        }, state.hparams)
+        return state, 0, sharding is not None
+    state, meta = checkpointer.restore(state)
+    run.truncate_metrics(int(meta["chunk"]))
+    log(f"resumed {run.path} at chunk {int(meta['chunk'])} (step {meta['step']:,})")
+    return sweep.shard(state, sharding), int(meta["chunk"]), sharding is not None
 
 
-def _truncate_metrics(path: Path, last_chunk: int) -> None:
-    """Drop rows written after the checkpoint we resume from."""
-    if not path.exists():
-        return
-    keep = [line for line in path.read_text().splitlines()
-            if line.strip() and json.loads(line)["chunk"] <= last_chunk]
-    path.write_text("".join(line + "\n" for line in keep))
-
-
-def policy_params(state: TrainState) -> dict[str, Any]:
-    """The acting networks' parameters (what a policy snapshot holds)."""
-    return {"protagonist": state.protagonist.params, "adversary": state.adversary.params}
+def _save_due(config: Config, step: int, every: int) -> bool:
+    """Whether the chunk that ended at ``step`` crossed a multiple of ``every`` env steps."""
+    per_chunk = config.chunk_iters * config.env.num_envs
+    return step // every > (step - per_chunk) // every
 
 
 def run(
@@ -214,7 +210,6 @@ def run(
     log: Callable[[str], None] = print,
     max_chunks: int | None = None,
     hparams: Any = None,
-    plot: bool = True,
 ) -> RunResult:
     """Train ``config`` for ``num_seeds`` vmapped seeds into ``out_dir``.
 
@@ -227,107 +222,47 @@ def run(
       log: where progress lines go.
       max_chunks: stop after this many chunks in this call (for tests and
         notebooks; the run can be resumed later).
-      hparams: optional stacked :class:`~rararl_jax.train.HParams` with a
-        leading axis of ``num_seeds`` (a vmapped hyperparameter sweep).
-      plot: write ``training.png`` at the end.
+      hparams: optional ``{name: AgentHParams}`` with leaves of leading axis
+        ``num_seeds`` (a vmapped hyperparameter sweep; saved in hparams.json).
 
     Raises:
       RunError, ConfigError, CheckpointError: one-line descriptions.
     """
-    out = Path(out_dir)
-    ckpt_dir = out / "checkpoints"
-    if resume:
-        if not (out / "config.yaml").exists():
-            raise RunError(f"cannot resume: {out} has no config.yaml (not a run directory)")
-        saved = load_saved_config(out / "config.yaml")
-        if config is not None and config != saved:
-            raise RunError(f"cannot resume: the given config differs from {out / 'config.yaml'}")
-        config = saved
-        run_info = json.loads((out / "run.json").read_text()) if (out / "run.json").exists() else {}
-        num_seeds = int(run_info.get("num_seeds", num_seeds))
-        _check_writable(out)
-    else:
-        if config is None:
-            raise ConfigError("a config is needed unless resuming")
-        if ckpt_dir.exists() and any(p.name.isdigit() for p in ckpt_dir.iterdir()):
-            raise RunError(f"{out} already holds checkpoints; pass --resume or choose another --out")
-        _check_writable(out)
-    if num_seeds < 1:
-        raise ConfigError(f"--seeds must be >= 1; got {num_seeds}")
-
-    cache = enable_compilation_cache()
+    run_dir = RunDir(out_dir)
+    config, num_seeds = _open(config, run_dir, resume, num_seeds)
     fns = make_train(config)
-    init_v, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
-    sharding = sweep.seed_sharding(num_seeds)
-    keys = sweep.seed_keys(config.seed, num_seeds)
-    state = init_v(sweep.shard(keys, sharding), sweep.shard(hparams, sharding)) if hparams is not None \
-        else init_v(sweep.shard(keys, sharding))
-    state = sweep.shard(state, sharding)
-
-    checkpointer = ckpt.Checkpointer(ckpt_dir, keep=config.train.keep_checkpoints)
-    start_chunk = 0
-    if resume:
-        state, meta = checkpointer.restore(state)
-        state = sweep.shard(state, sharding)
-        start_chunk = int(meta["chunk"])
-        _truncate_metrics(out / "metrics.jsonl", start_chunk)
-        log(f"resumed {out} at chunk {start_chunk} (step {meta['step']:,})")
-    else:
-        save_config(config, out / "config.yaml")
-        (out / "run.json").write_text(json.dumps({
-            "config": config.name, "scale": config.scale, "num_seeds": num_seeds,
-            "seeds": [config.seed + i for i in range(num_seeds)],
-            "devices": [str(d) for d in jax.devices()],
-            "sharded": sharding is not None,
-        }, indent=2))
-
-    files_before = _count_files(cache)
-    t0 = time.perf_counter()
-    compiled = chunk_v.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    cached = cache is not None and _count_files(cache) == files_before
-    log(f"[{config.name}] compiled train_chunk in {compile_s:.1f}s "
-        f"({'from the persistent cache' if cached else 'fresh compile, now cached'}"
-        f"{': ' + str(cache) if cache else ''}); {num_seeds} seed(s) on "
-        f"{len(jax.devices())} device(s){', sharded' if sharding is not None else ''}")
-
-    n_chunks = config.num_chunks
-    steps_per_chunk = config.chunk_iters * config.env.num_envs
-    all_rows: list[dict[str, Any]] = []
-    chunk = start_chunk
+    checkpointer = run_dir.checkpointer(config.train.keep_checkpoints)
+    state, start_chunk, sharded = _start(config, run_dir, fns, num_seeds, resume, hparams, checkpointer, log)
+    _, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
+    compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, log)
+    n_chunks, chunk, times, all_rows = config.num_chunks, start_chunk, [], []
     interrupted = False
-    times: list[float] = []
     with _Interrupt(log) as stop:
         while chunk < n_chunks and (max_chunks is None or chunk - start_chunk < max_chunks):
             t = time.perf_counter()
             state, metrics = compiled(state)
-            metrics, counters = jax.device_get((metrics, state.counters))
-            dt = time.perf_counter() - t
-            times.append(dt)
+            updates = {name: agent.num_updates for name, agent in state.agents.items()}
+            host = jax.device_get((metrics, state.counters, updates))
+            times.append(time.perf_counter() - t)
             chunk += 1
-            sps = steps_per_chunk * num_seeds / dt
-            rows = _seed_rows(config, chunk, metrics, counters, dt, sps, num_seeds)
-            _write_rows(out / "metrics.jsonl", rows)
+            sps = config.chunk_iters * config.env.num_envs * num_seeds / times[-1]
+            rows = _rows(config, fns.agents, chunk, host, times[-1], sps, num_seeds)
+            run_dir.append_metrics(rows)
             all_rows.extend(rows)
-            eta = float(np.mean(times[-5:])) * (n_chunks - chunk)
-            log(_progress_line(config, chunk, n_chunks, rows, eta))
+            log(_progress_line(config, chunk, n_chunks, rows, float(np.mean(times[-5:])) * (n_chunks - chunk)))
             step = rows[0]["step"]
-            prev = step - steps_per_chunk
-            if step // config.train.snapshot_every > prev // config.train.snapshot_every or chunk == n_chunks:
-                ckpt.save_snapshot(out / "snapshots", step, jax.device_get(policy_params(state)))
-            every = config.train.checkpoint_every
+            if _save_due(config, step, config.train.snapshot_every) or chunk == n_chunks:
+                run_dir.save_snapshot(step, jax.device_get(policy_params(state)))
             last = chunk == n_chunks or (max_chunks is not None and chunk - start_chunk >= max_chunks)
-            if every == 0 or step // every > prev // every or last or stop.requested:
+            every = config.train.checkpoint_every
+            if every == 0 or _save_due(config, step, every) or last or stop.requested:
                 checkpointer.save(step, state, {"chunk": chunk, "step": step, "num_seeds": num_seeds})
             if stop.requested:
                 interrupted = True
-                log(f"[{config.name}] stopped at chunk {chunk}; resume with --resume --out {out}")
+                log(f"[{config.name}] stopped at chunk {chunk}; resume with --resume --out {run_dir.path}")
                 break
     checkpointer.close()
-    if plot and not interrupted:
-        from rararl_jax import figures
+    return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
 
-        figures.plot_training_curves(read_metrics(out), out / "training.png", xi=config.schedule.xi
-                                    if config.perturbs else None)
-    return RunResult(out, state, all_rows, compile_s, interrupted, chunk)
 
+__all__ = ["RunError", "RunResult", "policy_params", "run"]

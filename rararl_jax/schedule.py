@@ -1,10 +1,11 @@
-"""Turn schedule Xi and epsilon schedule (paper Sec. IV-C, Algorithm 1).
+"""Turn schedule Xi and epsilon schedules (paper Sec. IV-C, Algorithm 1).
 
-The turn schedule Xi = (xi, m, n): for the first ``xi`` env steps only the
+The turn schedule Xi = (xi, m, n): for the first ``xi`` steps only the
 protagonist acts; afterwards the cycle is ``m`` protagonist steps followed by
-``n`` perturber steps (a learned adversary or a uniformly random perturber,
-chosen by the trainer's config). Every step count here is the *global* env
-step counter (summed over parallel envs), as the paper's single env counted.
+``n`` perturber steps (a learned adversary or a uniformly random perturber).
+:class:`Turns` holds it as static data and :func:`actor_at` answers "who acts
+at this step"; both training and evaluation ask it, through
+:func:`rararl_jax.rollout.turn`.
 
 Actor ids (also stored in the replay's ``actor`` field):
 
@@ -16,6 +17,8 @@ Actor ids (also stored in the replay's ``actor`` field):
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
@@ -24,9 +27,47 @@ ADVERSARY = 1
 RANDOM = 2
 NO_ACTOR = -1
 
-#: The id ``actor_at`` returns for the perturber slot of the cycle; the trainer
-#: maps it to ``ADVERSARY`` or ``RANDOM`` by config.
-PERTURBER = ADVERSARY
+#: Actor names, indexed by actor id (metrics rows use them: ``adversary_steps``, ...).
+ACTOR_NAMES = ("protagonist", "adversary", "random")
+
+
+@dataclasses.dataclass(frozen=True)
+class Turns:
+    """Schedule Xi as static data.
+
+    Attributes:
+      xi: steps with the protagonist alone (in the clock :func:`actor_at` is given).
+      m: protagonist steps per cycle (>= 1).
+      n: perturber steps per cycle (>= 0).
+      perturber: the actor id of the perturbation turns (``ADVERSARY`` or
+        ``RANDOM``), or None: no perturbation, the protagonist always acts.
+    """
+
+    xi: int
+    m: int
+    n: int
+    perturber: int | None = None
+
+
+def actor_at(step: jax.Array | int, turns: Turns) -> jax.Array:
+    """Who acts at step ``step`` under schedule Xi.
+
+    ``PROTAGONIST`` when ``step < xi`` or there is no perturber; otherwise
+    ``PROTAGONIST`` if ``(step - xi) mod (m + n) < m``, else ``turns.perturber``.
+
+    Args:
+      step: scalar or array of int steps (may be traced).
+      turns: the static schedule.
+
+    Returns:
+      int32 array shaped like ``step``: actor ids.
+    """
+    step = jnp.asarray(step, jnp.int32)
+    if turns.perturber is None:
+        return jnp.zeros_like(step, jnp.int32)
+    phase = jnp.mod(step - turns.xi, turns.m + turns.n)
+    who = jnp.where(phase < turns.m, PROTAGONIST, turns.perturber)
+    return jnp.where(step < turns.xi, PROTAGONIST, who).astype(jnp.int32)
 
 
 def linear_epsilon(
@@ -39,8 +80,6 @@ def linear_epsilon(
     """Linearly annealed exploration rate (DQN, Mnih et al. 2015).
 
     ``start`` until ``begin``, linear to ``end`` at ``finish``, ``end`` after.
-    For the adversary the trainer passes ``step - first_adversary_step`` so its
-    schedule starts when it first acts (see docs/paper_notes.md).
 
     Args:
       step: scalar or array of env steps (int or float, may be traced).
@@ -56,27 +95,21 @@ def linear_epsilon(
     return jnp.asarray(start + frac * (end - start), jnp.float32)
 
 
-def actor_at(
-    step: jax.Array | int, xi: int, m: int, n: int, perturb: bool
-) -> jax.Array:
-    """Which agent acts at global env step ``step`` under schedule Xi.
+@dataclasses.dataclass(frozen=True)
+class Epsilon:
+    """One agent's epsilon schedule: :func:`linear_epsilon` of the env step minus ``offset``.
 
-    ``PROTAGONIST`` when ``step < xi`` or ``perturb`` is False; otherwise
-    ``PROTAGONIST`` if ``(step - xi) mod (m + n) < m`` else ``PERTURBER``.
-
-    Args:
-      step: scalar or array of int env steps (may be traced).
-      xi: steps with the protagonist alone (static or traced int).
-      m: protagonist steps per cycle (>= 1).
-      n: perturber steps per cycle (>= 0).
-      perturb: static Python bool; False = no perturbation at all.
-
-    Returns:
-      int32 array shaped like ``step`` with values in {0, PERTURBER}.
+    The protagonist's offset is 0; the adversary's is xi, so its schedule
+    starts when it first acts (docs/paper_notes.md). This is the one place
+    epsilon is computed, in the scan and on the host.
     """
-    step = jnp.asarray(step, jnp.int32)
-    if not perturb:
-        return jnp.zeros_like(step, jnp.int32)
-    phase = jnp.mod(step - xi, m + n)
-    who = jnp.where(phase < m, PROTAGONIST, PERTURBER)
-    return jnp.where(step < xi, PROTAGONIST, who).astype(jnp.int32)
+
+    start: float
+    end: float
+    begin: int
+    finish: int
+    offset: int = 0
+
+    def __call__(self, env_step: jax.Array | int) -> jax.Array:
+        """float32 epsilon at global env step ``env_step`` (summed over envs; traced ok)."""
+        return linear_epsilon(jnp.asarray(env_step) - self.offset, self.start, self.end, self.begin, self.finish)

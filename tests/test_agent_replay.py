@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rararl_jax.agent import make_replay
-from rararl_jax.schedule import actor_at
+from rararl_jax.schedule import ADVERSARY, Turns, actor_at
 
 TRANSFORMS = [pytest.param(lambda f: f, id="eager"), pytest.param(jax.jit, id="jit")]
 
@@ -104,7 +104,7 @@ def _random_trajectory(n, T, xi, m, k_pert, seed):
     ended = np.zeros(n, bool)
     first = np.ones(n, bool)
     for g in range(T):
-        who = int(actor_at(g, xi, m, k_pert, True))
+        who = int(actor_at(g, Turns(xi, m, k_pert, ADVERSARY)))
         row = dict(frame=[], action=[], reward=[], terminated=[], truncated=[], actor=[], first=[])
         for e in range(n):
             if ended[e]:

@@ -2,16 +2,18 @@
 
 import jax
 import numpy as np
-import pytest
 
 import rararl_jax  # noqa: F401  (sets XLA flags)
-from rararl_jax.env import make_env, random_policy, rollout, save_filmstrip, scripted_driver, wall_seeker
+from rararl_jax import evaluate as ev
+from rararl_jax.env import make_env, random_policy, scripted_driver, wall_seeker
 
 
 def _batch(env, policy, perturber, n, steps, seed=0):
-    f = jax.jit(jax.vmap(lambda k: rollout(env, policy, k, steps, perturber=perturber, render_frames=False)[1]))
-    m = f(jax.random.split(jax.random.key(seed), n))
-    return {k: np.asarray(v) for k, v in m.items()}
+    """Per-step metrics [n, steps] of n episodes, one ``perturber`` step after every 10 policy steps."""
+    pert = None if perturber is None else ev.scripted_actor(perturber, env)
+    f = jax.jit(lambda k: ev.run_episodes(env, ev.scripted_actor(policy, env), pert, k, num_episodes=n,
+                                          max_steps=steps, record=True, frames=False)[1].metrics)
+    return {k: np.asarray(v).T for k, v in f(jax.random.key(seed)).items()}
 
 
 def test_scripted_driver_laps_michigan_without_catastrophe():
@@ -42,23 +44,3 @@ def test_wall_seeker_crashes_driver_more_than_random_perturbation():
     assert res["wall_seeker"][0] > 5 * res["random"][0] + 0.5
     assert res["wall_seeker"][1] >= 0.25
     assert res["random"][1] <= 0.25
-
-
-def test_rollout_perturbs_once_after_every_ten_steps():
-    env = make_env("oval", obs_type="state")
-    _, m = jax.jit(lambda k: rollout(env, scripted_driver, k, 33, perturber=wall_seeker,
-                                     render_frames=False))(jax.random.key(0))
-    assert np.flatnonzero(np.asarray(m["perturbed"])).tolist() == [10, 21, 32]
-
-
-def test_rollout_frames_and_filmstrip(tmp_path):
-    env = make_env("oval", obs_type="state")
-    frames, m = jax.jit(lambda k: rollout(env, scripted_driver, k, 24))(jax.random.key(0))
-    assert frames.shape == (24, 84, 84, 3) and frames.dtype == np.uint8
-    assert m["reward"].shape == (24,)
-    path = tmp_path / "strip.png"
-    save_filmstrip(frames, str(path), num_panels=4)
-    from PIL import Image
-
-    img = Image.open(path)
-    assert img.size == (4 * 88 * 2, 88 * 2)

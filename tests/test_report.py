@@ -12,6 +12,7 @@ import pytest
 from PIL import Image
 
 from rararl_jax import figures, report
+from rararl_jax.claims import summarize_claims
 
 STEPS = (1000, 2000, 3000)
 SEEDS = (0, 1)
@@ -185,12 +186,12 @@ def test_learning_curves_single_seed(tmp_path):
 
 
 def test_curve_band_uses_episode_std_for_single_seed():
-    by_step = report._seed_values(make_rows(configs=("dqn",)), "catastrophe", "none")["dqn"]
-    _, mean, band, n = report._curve(by_step)
+    by_step = report.seed_values(make_rows(configs=("dqn",)), "catastrophe", "none")["dqn"]
+    _, mean, band, n = report.curve(by_step)
     np.testing.assert_allclose(band, 0.2)
     np.testing.assert_array_equal(n, 2)
     one = {st: {0: v[0]} for st, v in by_step.items()}
-    _, mean1, band1, _ = report._curve(one)
+    _, mean1, band1, _ = report.curve(one)
     np.testing.assert_allclose(band1, 0.3)
     np.testing.assert_allclose(mean1, mean + 0.2)
 
@@ -228,11 +229,11 @@ def test_filmstrip(tmp_path):
 
 
 def _holds(table):
-    return [c["holds"] for c in report.summarize_claims(table)]
+    return [c["holds"] for c in summarize_claims(table)]
 
 
 def test_claims_hold_on_paper_table():
-    claims = report.summarize_claims(fake_table(BASE))
+    claims = summarize_claims(fake_table(BASE))
     assert [c["holds"] for c in claims] == [True, True, True, True]
     assert all(set(c) == {"claim", "holds", "evidence"} for c in claims)
     # (a): advRA has adv == random, so 5/6.
@@ -266,7 +267,7 @@ def test_claims_fail():
 
 def test_claim_d_does_not_hold_on_a_tie():
     v = {c: {cond: 0.0 for cond in BASE[c]} for c in BASE}
-    claims = report.summarize_claims(fake_table(v))
+    claims = summarize_claims(fake_table(v))
     assert [c["holds"] for c in claims] == [False, False, False, False]
     assert "a tie, not a win" in claims[3]["evidence"]
 
@@ -277,7 +278,7 @@ def test_claims_unknown_when_configs_missing():
     h = _holds(t)
     assert h[0] is True and h[1] is None and h[2] is None and h[3] is None
     t = fake_table({c: BASE[c] for c in ("bsdqn", "bsdqnadv", "bsdqnadvriskaverse")})
-    claims = report.summarize_claims(t)
+    claims = summarize_claims(t)
     assert claims[1]["holds"] is True and "missing" in claims[1]["evidence"]
     assert claims[2]["holds"] is True and claims[3]["holds"] is True
 
@@ -291,7 +292,7 @@ def test_write_index(tmp_path):
     paths = figures.plot_all_curves(rows, out / "figs", xi=1500)
     td = figures.plot_td_credit(rows, out / "figs" / "td.png")
     table = report.table1(rows)
-    claims = report.summarize_claims(table)
+    claims = summarize_claims(table)
     figs = {f"curves {i}": p for i, p in enumerate(paths)}
     figs["td"] = td
     idx = report.write_index(out, table=table, claims=claims, figures=figs,

@@ -15,7 +15,7 @@ import pytest
 from rararl_jax import checkpoint as ckpt
 from rararl_jax.cli import train_main
 from rararl_jax.config import CONFIG_NAMES, load_config
-from rararl_jax.runner import read_metrics
+from rararl_jax.rundir import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -186,10 +186,10 @@ def test_train_chunk_retrace_guard_and_determinism():
     s1, m1 = chunk(fns.init(jax.random.key(3)))
     s2, m2 = chunk(fns.init(jax.random.key(3)))
     assert fns.trace_count() == 1  # same shapes: no retrace
-    for a, b in zip(_leaves((s1.protagonist, m1)), _leaves((s2.protagonist, m2))):
+    for a, b in zip(_leaves((s1.agents["protagonist"], m1)), _leaves((s2.agents["protagonist"], m2))):
         np.testing.assert_array_equal(a, b)
     s3, _ = chunk(fns.init(jax.random.key(4)))
-    assert not np.array_equal(_biggest(s3.protagonist.params), _biggest(s1.protagonist.params))
+    assert not np.array_equal(_biggest(s3.agents["protagonist"].params), _biggest(s1.agents["protagonist"].params))
     with pytest.raises(RuntimeError, match="traced 2 times"):
         jax.jit(jax.vmap(fns.train_chunk))(jax.vmap(fns.init)(jax.random.split(jax.random.key(0), 2)))
 
@@ -253,5 +253,27 @@ def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
     kept = np.asarray(state.env_state.info["first"]) == 0
     assert kept.any()
     np.testing.assert_array_equal(newest[kept], obs[kept][..., 6:9])
-    updated = np.asarray(metrics.protagonist_updated) > 0
-    assert np.isfinite(np.asarray(metrics.protagonist_loss)[updated]).all()
+    learned = metrics.learn["protagonist"]
+    updated = np.asarray(learned.updated) > 0
+    assert np.isfinite(np.asarray(learned.loss)[updated]).all()
+
+
+def test_a_fixed_scripted_protagonist_trains_a_learning_adversary():
+    """Agents are data: the scripted driver as a protagonist that acts but never learns, against the
+    config's learned adversary. Only the adversary is carried, updated and counted."""
+    from rararl_jax import build, rollout
+    from rararl_jax.env import scripted_driver
+    from rararl_jax.schedule import ADVERSARY, PROTAGONIST
+    from rararl_jax.train import make_train, summarize_chunk
+
+    cfg = load_config("bsdqnadv", "smoke", ["train.chunk_steps=480"])
+    driver = build.fixed_spec(PROTAGONIST, rollout.scripted_actor(scripted_driver, build.build_env(cfg)))
+    fns = make_train(cfg, agents=build.Agents(driver, build.learner_spec(cfg, ADVERSARY)))
+    state = fns.init(jax.random.key(0))
+    assert set(state.agents) == set(state.heads) == set(state.hparams) == {"adversary"}
+    state, metrics = jax.jit(fns.train_chunk)(state)
+    steps = np.asarray(state.counters.actor_steps)
+    assert steps[PROTAGONIST] > 10 * steps[ADVERSARY] > 0 and steps[2] == 0  # no random perturber
+    assert int(state.agents["adversary"].num_updates) > 0 and set(metrics.learn) == {"adversary"}
+    summary = summarize_chunk(jax.device_get(metrics))
+    assert np.isnan(summary["protagonist_loss"]) and np.isfinite(summary["adversary_loss"])

@@ -16,7 +16,6 @@ from rararl_jax.env.driving import (
     make_env,
     reward_terms,
 )
-from rararl_jax.env.filmstrip import rollout, save_filmstrip, save_gif
 from rararl_jax.env.render import VIEWS, Renderer
 from rararl_jax.env.scripted import random_policy, scripted_driver, wall_seeker
 from rararl_jax.env.track import TRACK_NAMES, Track, get_track, project
@@ -24,6 +23,6 @@ from rararl_jax.env.track import TRACK_NAMES, Track, get_track, project
 __all__ = [
     "ACTION_TABLE", "NUM_ACTIONS", "CarState", "EnvParams", "METRIC_KEYS", "OBS_TYPES",
     "STATE_OBS_LAYOUT", "STATE_OBS_SIZE", "AutoReset", "DrivingEnv", "EnvState", "make_env",
-    "reward_terms", "rollout", "save_filmstrip", "save_gif", "VIEWS", "Renderer",
+    "reward_terms", "VIEWS", "Renderer",
     "random_policy", "scripted_driver", "wall_seeker", "TRACK_NAMES", "Track", "get_track", "project",
 ]

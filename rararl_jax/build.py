@@ -1,0 +1,163 @@
+"""What a config describes, built: the env, the networks, the agents that take turns, their hparams.
+
+The trainer, the evaluator and the benchmarks all build from a
+:class:`~rararl_jax.config.Config` through this module, so they cannot
+disagree about what a config means.
+
+Agents are data. An :class:`AgentSpec` is the static description of one agent
+taking turns: its actor id, its risk sign (eq. 1: -1, risk-averse; eq. 2: +1,
+risk-seeking), its epsilon schedule, and either a network and optimiser (a
+learning agent) or a fixed :class:`~rararl_jax.rollout.Actor` (a policy that
+acts but never learns: the random perturber, or a scripted driver).
+:func:`agents` gives a config's protagonist and perturber. What may differ
+between vmapped runs of one program (lambda, the bootstrap rate) is an
+:class:`AgentHParams` per learning agent (:func:`default_hparams`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from rararl_jax import rollout, schedule
+from rararl_jax.agent import dqn, ensemble, replay as replay_lib
+from rararl_jax.agent.network import EnsembleQNetwork
+from rararl_jax.config import AgentConfig, Config, ConfigError
+from rararl_jax.env import NUM_ACTIONS, DrivingEnv, make_env
+
+Array = jax.Array
+
+
+def build_env(config: Config, *, max_steps: int | None = None) -> DrivingEnv:
+    """The config's env (without auto-reset); a bad track name becomes a ConfigError."""
+    try:
+        return make_env(
+            track=config.env.track,
+            obs_type=config.env.obs_type,
+            view=config.env.view,
+            max_steps=max_steps or config.env.max_steps,
+        )
+    except ValueError as err:
+        raise ConfigError(f"config key 'env': {err}") from None
+
+
+def build_network(agent: AgentConfig, obs_type: str) -> EnsembleQNetwork:
+    """The ensemble Q network of one agent: Nature torso for pixels, MLP for states (paper Fig. 2)."""
+    return EnsembleQNetwork(
+        num_heads=agent.num_heads,
+        num_actions=NUM_ACTIONS,
+        torso="nature" if obs_type == "pixels" else "mlp",
+        mlp_features=tuple(agent.mlp_features),
+        hidden=agent.hidden,
+    )
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class AgentSpec:
+    """One agent that takes turns, as static data (the trainer and evaluator close over it).
+
+    Attributes:
+      name: ``"protagonist"``, ``"adversary"`` or ``"random"`` (:data:`schedule.ACTOR_NAMES`).
+      actor_id: ``schedule.PROTAGONIST``, ``ADVERSARY`` or ``RANDOM``.
+      risk_sign: ``ensemble.RISK_AVERSE`` (eq. 1) or ``RISK_SEEKING`` (eq. 2).
+      config: the agent's config section (learning agents).
+      network, optimizer: the ensemble Q network and its Adam (learning agents).
+      epsilon: the exploration schedule (learning agents).
+      policy: a fixed :class:`~rararl_jax.rollout.Actor` for an agent that acts
+        but does not learn (then ``network`` is None).
+    """
+
+    name: str
+    actor_id: int
+    risk_sign: float = ensemble.RISK_AVERSE
+    config: AgentConfig | None = None
+    network: EnsembleQNetwork | None = None
+    optimizer: optax.GradientTransformation | None = None
+    epsilon: schedule.Epsilon | None = None
+    policy: rollout.Actor | None = None
+
+    @property
+    def learns(self) -> bool:
+        """Whether this agent has a network that trains (else it acts by ``policy``)."""
+        return self.network is not None
+
+
+class Agents(NamedTuple):
+    """The two sides of schedule Xi: the protagonist and the perturber (None: no perturbation)."""
+
+    protagonist: AgentSpec
+    perturber: AgentSpec | None
+
+    @property
+    def learners(self) -> tuple[AgentSpec, ...]:
+        """The learning agents, protagonist first."""
+        return tuple(a for a in self if a is not None and a.learns)
+
+
+def learner_spec(config: Config, actor_id: int) -> AgentSpec:
+    """The learning protagonist (``PROTAGONIST``) or adversary (``ADVERSARY``) of ``config``."""
+    name = schedule.ACTOR_NAMES[actor_id]
+    agent = getattr(config, name)
+    t = config.train
+    offset = config.schedule.xi if actor_id == schedule.ADVERSARY else 0  # the adversary's first turn
+    return AgentSpec(
+        name=name, actor_id=actor_id,
+        risk_sign=ensemble.RISK_SEEKING if actor_id == schedule.ADVERSARY else ensemble.RISK_AVERSE,
+        config=agent, network=build_network(agent, config.env.obs_type),
+        optimizer=dqn.make_optimizer(agent.learning_rate),
+        epsilon=schedule.Epsilon(t.eps_start, t.eps_end, t.eps_begin, t.eps_finish, offset),
+    )
+
+
+def agents(config: Config) -> Agents:
+    """The config's protagonist (learning) and perturber: a learning adversary, the random one, or None."""
+    perturber = {
+        "none": None,
+        "random": AgentSpec("random", schedule.RANDOM, policy=rollout.random_actor()),
+        "adversary": learner_spec(config, schedule.ADVERSARY),
+    }[config.schedule.perturbation]
+    return Agents(learner_spec(config, schedule.PROTAGONIST), perturber)
+
+
+def fixed_spec(actor_id: int, policy: rollout.Actor) -> AgentSpec:
+    """An agent that acts by ``policy`` and never learns (e.g. the scripted driver as protagonist)."""
+    return AgentSpec(schedule.ACTOR_NAMES[actor_id], actor_id, policy=policy)
+
+
+@flax.struct.dataclass
+class AgentHParams:
+    """One learning agent's sweepable values (float32 scalars, or [S] with a seed axis)."""
+
+    risk_lambda: Array
+    """lambda of eq. (1)/(2)."""
+    mask_rate: Array
+    """Poisson rate of the bootstrap mask."""
+
+
+def default_hparams(config: Config, specs: Agents | None = None) -> dict[str, AgentHParams]:
+    """``{name: AgentHParams}`` of every learning agent, from the config."""
+    specs = agents(config) if specs is None else specs
+    f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    return {a.name: AgentHParams(f(a.config.risk_lambda), f(a.config.mask_rate)) for a in specs.learners}
+
+
+def build_replay(config: Config, env: Any) -> replay_lib.Replay:
+    """The replay for ``config``'s envs: one frame per env step, stacks and spans at sample time."""
+    probe = jax.eval_shape(env.reset, jax.random.key(0))
+    frame_spec = jax.eval_shape(env.frame, probe)
+    pixels = config.env.obs_type == "pixels"
+    return replay_lib.make_replay(
+        num_envs=config.env.num_envs,
+        capacity=config.train.replay_capacity,
+        frame_shape=tuple(frame_spec.shape),
+        frame_dtype=frame_spec.dtype,
+        stack=probe.obs.shape[-1] // frame_spec.shape[-1] if pixels else 1,
+        horizon=config.horizon,
+        gamma=config.train.gamma,
+        batch_size=config.train.batch_size,
+    )
