@@ -201,6 +201,17 @@ def _save_due(config: Config, step: int, every: int) -> bool:
     return step // every > (step - per_chunk) // every
 
 
+def _save(config: Config, run_dir: RunDir, checkpointer: Any, state: Any, chunk: int, step: int,
+          num_seeds: int, force: bool) -> None:
+    """After a chunk: a policy snapshot every ``snapshot_every`` steps and at the end, a checkpoint
+    every ``checkpoint_every`` steps (0: every chunk) and whenever ``force``d (last chunk, Ctrl-C)."""
+    if _save_due(config, step, config.train.snapshot_every) or chunk == config.num_chunks:
+        run_dir.save_snapshot(step, jax.device_get(policy_params(state)))
+    every = config.train.checkpoint_every
+    if every == 0 or _save_due(config, step, every) or force:
+        checkpointer.save(step, state, {"chunk": chunk, "step": step, "num_seeds": num_seeds})
+
+
 def run(
     config: Config | None,
     out_dir: str | Path,
@@ -235,8 +246,7 @@ def run(
     state, start_chunk, sharded = _start(config, run_dir, fns, num_seeds, resume, hparams, checkpointer, log)
     _, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
     compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, log)
-    n_chunks, chunk, times, all_rows = config.num_chunks, start_chunk, [], []
-    interrupted = False
+    n_chunks, chunk, times, all_rows, interrupted = config.num_chunks, start_chunk, [], [], False
     with _Interrupt(log) as stop:
         while chunk < n_chunks and (max_chunks is None or chunk - start_chunk < max_chunks):
             t = time.perf_counter()
@@ -250,13 +260,8 @@ def run(
             run_dir.append_metrics(rows)
             all_rows.extend(rows)
             log(_progress_line(config, chunk, n_chunks, rows, float(np.mean(times[-5:])) * (n_chunks - chunk)))
-            step = rows[0]["step"]
-            if _save_due(config, step, config.train.snapshot_every) or chunk == n_chunks:
-                run_dir.save_snapshot(step, jax.device_get(policy_params(state)))
             last = chunk == n_chunks or (max_chunks is not None and chunk - start_chunk >= max_chunks)
-            every = config.train.checkpoint_every
-            if every == 0 or _save_due(config, step, every) or last or stop.requested:
-                checkpointer.save(step, state, {"chunk": chunk, "step": step, "num_seeds": num_seeds})
+            _save(config, run_dir, checkpointer, state, chunk, rows[0]["step"], num_seeds, last or stop.requested)
             if stop.requested:
                 interrupted = True
                 log(f"[{config.name}] stopped at chunk {chunk}; resume with --resume --out {run_dir.path}")
