@@ -132,7 +132,9 @@ class RunDir:
         """Write a new run's config.yaml, run.json and hparams.json (seed-stacked hparams pytree)."""
         save_config(config, self.config_file)
         self.info_file.write_text(json.dumps(info, indent=2))
-        flat = {k: np.asarray(v, np.float64).reshape(-1).tolist() for k, v in _flat(jax.device_get(hparams)).items()}
+        # float32 values as their shortest round-tripping decimal (0.1, not 0.10000000149011612)
+        flat = {k: [float(str(x)) for x in np.asarray(v, np.float32).reshape(-1)]
+                for k, v in _flat(jax.device_get(hparams)).items()}
         self.hparams_file.write_text(json.dumps(flat, indent=2))
 
     def hparams(self, template: Any, num_seeds: int) -> Any:
