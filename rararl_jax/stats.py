@@ -1,0 +1,118 @@
+"""Bootstrap intervals over seeds, for the powered tables and the claims (DESIGN.md Sec. 6).
+
+Pure NumPy. The unit of resampling is a seed (a trained model): its value is
+already a mean over the evaluation episodes, so the interval says how much a
+number would move with other training seeds, which is what a comparison of
+configurations needs.
+
+* :func:`bootstrap_interval`: the percentile bootstrap interval of a mean.
+  With few values (``n <= EXACT_MAX_N``, e.g. the 5 seeds of a reproduction)
+  the bootstrap distribution is enumerated exactly (all ``n**n`` equally
+  likely resamples), so the interval is a deterministic function of the
+  values; with more, ``resamples`` Monte-Carlo resamples from a fixed seed.
+  The bounds are the ``(1 - level) / 2`` and ``(1 + level) / 2`` quantiles of
+  that distribution, inverted-CDF definition (the smallest resample mean whose
+  cumulative probability reaches the quantile), so they are always resample
+  means: with two values ``a < b`` the 95% interval is ``[a, b]``.
+* :func:`paired_difference`: the interval of the mean per-seed difference of
+  two configurations over the seeds they share (a paired bootstrap: seed
+  ``s`` of one is compared with seed ``s`` of the other, on the same
+  evaluation episodes).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+EXACT_MAX_N = 6  # 6**6 = 46,656 resamples of 6 values: cheap to enumerate
+RESAMPLES = 20_000
+LEVEL = 0.95
+SEED = 0
+
+
+class Interval(NamedTuple):
+    """A mean and its bootstrap interval.
+
+    Attributes:
+      mean: the mean of the values.
+      lo, hi: the interval's bounds (``lo == hi == mean`` for a single value).
+      n: how many values (seeds).
+    """
+
+    mean: float
+    lo: float
+    hi: float
+    n: int
+
+    def excludes_zero(self) -> bool:
+        """Whether the whole interval lies on one side of 0 (strictly)."""
+        return self.lo > 0.0 or self.hi < 0.0
+
+
+def _quantile_inverted_cdf(sorted_values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    """The smallest value whose cumulative weight reaches ``q`` (weights sum to 1)."""
+    cdf = np.cumsum(weights)
+    i = int(np.searchsorted(cdf, q - 1e-12, side="left"))
+    return float(sorted_values[min(i, len(sorted_values) - 1)])
+
+
+def bootstrap_means(values: Sequence[float], *, resamples: int = RESAMPLES,
+                    seed: int = SEED) -> tuple[np.ndarray, np.ndarray]:
+    """The bootstrap distribution of the mean of ``values``: (sorted resample means, their probabilities).
+
+    Exact (every one of the ``n**n`` ordered resamples, probability ``n**-n``
+    each) when ``n <= EXACT_MAX_N``, else ``resamples`` draws with replacement
+    from ``numpy.random.default_rng(seed)`` (probability ``1/resamples`` each).
+    """
+    x = np.asarray(values, np.float64).reshape(-1)
+    n = x.size
+    if n == 0:
+        raise ValueError("bootstrap of no values")
+    if n <= EXACT_MAX_N:
+        idx = np.indices((n,) * n).reshape(n, -1).T  # [n**n, n]: every ordered resample
+    else:
+        idx = np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+    means = np.sort(x[idx].mean(axis=1))
+    return means, np.full(means.shape, 1.0 / means.size)
+
+
+def bootstrap_interval(values: Sequence[float], level: float = LEVEL, *, resamples: int = RESAMPLES,
+                       seed: int = SEED) -> Interval:
+    """Percentile bootstrap interval of the mean of ``values`` (see the module docstring).
+
+    Args:
+      values: one value per unit (seed), [n], n >= 1.
+      level: coverage, e.g. 0.95.
+      resamples, seed: the Monte-Carlo resampling used when ``n > EXACT_MAX_N``.
+
+    Returns:
+      :class:`Interval`; a single value gives the degenerate ``[v, v]``.
+    """
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    x = np.asarray(values, np.float64).reshape(-1)
+    means, weights = bootstrap_means(x, resamples=resamples, seed=seed)
+    tail = (1.0 - level) / 2.0
+    return Interval(float(x.mean()), _quantile_inverted_cdf(means, weights, tail),
+                    _quantile_inverted_cdf(means, weights, 1.0 - tail), int(x.size))
+
+
+def paired_difference(a: Mapping[int, float], b: Mapping[int, float], level: float = LEVEL) -> Interval | None:
+    """Interval of the mean of ``a[s] - b[s]`` over the seeds ``s`` both have (paired bootstrap).
+
+    Args:
+      a, b: seed -> value (e.g. a configuration's per-seed catastrophe reward).
+      level: coverage.
+
+    Returns:
+      :class:`Interval` of the mean difference, or None when no seed is shared.
+    """
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        return None
+    return bootstrap_interval([a[s] - b[s] for s in shared], level)
+
+
+__all__ = ["EXACT_MAX_N", "Interval", "LEVEL", "bootstrap_interval", "bootstrap_means", "paired_difference"]

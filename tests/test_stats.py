@@ -1,0 +1,85 @@
+"""Bootstrap intervals over seeds: against intervals worked by hand and an independent NumPy reference."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from rararl_jax import stats
+
+
+def _reference(values, level):
+    """Independent: every ordered resample by itertools, NumPy's inverted-CDF quantiles of their means."""
+    x = np.asarray(values, np.float64)
+    means = np.array([np.mean(r) for r in itertools.product(x, repeat=len(x))])
+    tail = (1 - level) / 2
+    return np.quantile(means, [tail, 1 - tail], method="inverted_cdf")
+
+
+def test_two_values_give_their_range():
+    # Resample means of (a, b): a, (a+b)/2, (a+b)/2, b, each 1/4: the 2.5% and 97.5% points are a and b.
+    iv = stats.bootstrap_interval([-1.0, 3.0])
+    assert iv == stats.Interval(1.0, -1.0, 3.0, 2)
+
+
+def test_three_values_worked_by_hand():
+    # (0, 0, 3): the number k of 3s in a resample is Binomial(3, 1/3): P = 8, 12, 6, 1 (/27) for
+    # means 0, 1, 2, 3; CDF 0.296, 0.741, 0.963, 1.
+    assert stats.bootstrap_interval([0.0, 0.0, 3.0]) == stats.Interval(1.0, 0.0, 3.0, 3)  # 97.5% > 0.963
+    assert stats.bootstrap_interval([0.0, 0.0, 3.0], 0.90)[1:3] == (0.0, 2.0)  # 95% <= 0.963
+    # 40%: the 30% point is past 0.296 (so 1), the 70% point within 0.741 (so 1).
+    assert stats.bootstrap_interval([0.0, 0.0, 3.0], 0.40)[1:3] == (1.0, 1.0)
+
+
+def test_one_value_is_a_point():
+    assert stats.bootstrap_interval([2.5]) == stats.Interval(2.5, 2.5, 2.5, 1)
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 6])
+@pytest.mark.parametrize("level", [0.95, 0.8])
+def test_exact_bootstrap_matches_an_independent_reference(n, level):
+    x = np.random.default_rng(n).normal(size=n).round(3)
+    iv = stats.bootstrap_interval(x, level)
+    np.testing.assert_allclose([iv.lo, iv.hi], _reference(x, level), rtol=0, atol=1e-12)
+    assert iv.mean == pytest.approx(x.mean()) and iv.n == n
+    assert iv.lo <= iv.mean <= iv.hi
+
+
+def test_monte_carlo_bootstrap_approaches_the_exact_one(monkeypatch):
+    x = np.array([-2.5, 0.0, 0.0, -5.0, 0.0, -7.5])
+    exact = stats.bootstrap_interval(x)
+    monkeypatch.setattr(stats, "EXACT_MAX_N", 0)
+    mc = stats.bootstrap_interval(x, resamples=100_000)
+    assert (mc.lo, mc.hi) == (exact.lo, exact.hi)  # resample means lie on a 2.5/6 grid
+    assert stats.bootstrap_interval(x, resamples=100_000) == mc  # fixed seed: deterministic
+
+
+def test_many_values_approach_the_normal_interval():
+    x = np.random.default_rng(1).normal(size=400)
+    iv = stats.bootstrap_interval(x)
+    half = 1.96 * x.std() / np.sqrt(x.size)
+    assert iv.lo == pytest.approx(x.mean() - half, abs=0.02)
+    assert iv.hi == pytest.approx(x.mean() + half, abs=0.02)
+
+
+def test_paired_difference_uses_the_shared_seeds():
+    a = {0: 1.0, 1: 3.0, 5: 100.0}
+    b = {0: 0.0, 1: 0.0, 2: -50.0}
+    iv = stats.paired_difference(a, b)
+    assert iv == stats.Interval(2.0, 1.0, 3.0, 2)  # differences 1 and 3 (seeds 0 and 1)
+    assert stats.paired_difference({0: 1.0}, {1: 1.0}) is None
+    # Pairing removes what seeds share: a constant offset has a point interval.
+    base = {s: float(v) for s, v in enumerate(np.random.default_rng(0).normal(size=5))}
+    shifted = {s: v + 0.5 for s, v in base.items()}
+    iv = stats.paired_difference(shifted, base)
+    assert iv.lo == pytest.approx(0.5) and iv.hi == pytest.approx(0.5)
+    assert iv.excludes_zero()
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="no values"):
+        stats.bootstrap_interval([])
+    with pytest.raises(ValueError, match="level"):
+        stats.bootstrap_interval([1.0, 2.0], 1.5)
