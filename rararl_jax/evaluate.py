@@ -1,30 +1,49 @@
-"""Evaluation under the paper's three test conditions (Sec. V-C, DESIGN.md Sec. 6).
+"""Evaluation under the paper's test conditions (Sec. V-C, DESIGN.md Sec. 6), with fixed references.
+
+Conditions (each a perturber taking one action after every ``perturb_every``
+(10) protagonist actions, or none):
 
 * ``none``: the protagonist drives alone;
-* ``random``: one uniformly random action after every ``perturb_every`` (10)
-  protagonist actions;
-* ``adversarial``: one action of a trained adversary after every 10 (or of a
-  scripted one: ``wall_seeker``, which steers toward the nearer wall).
+* ``random``: a uniformly random action;
+* ``adversarial``: a trained adversary (in ``reproduce``: the final one of
+  ``bsdqnadvriskaverse``, seed 0, as in the paper);
+* any other named attacker (``Evaluator(attackers=...)``): ``reproduce`` adds
+  the scripted ``wall_seeker`` and ``advscripted``, an adversary trained
+  against the scripted driver, as fixed attackers of every driver.
 
 The protagonist acts greedily on the head mean, with its risk term
 (Q - lambda Var) where it was trained with one; a learned adversary acts
 greedily on its head mean with Q + lambda Var. Each seed's lambda is the one
 it was trained with (the run directory's saved hparams), so a lambda sweep is
-scored seed by seed. Episodes run vmapped from fixed evaluation seeds (the same
-start positions for every model, so models are compared on the same
-episodes), through the same turn step as training
-(:func:`rararl_jax.rollout.turn`). Per episode: total progress (eq. 2), pure
-progress (eq. 3) and catastrophe reward, plus the appendix's cumulative
-temporal value differences TD_P / TD_A when both agents have value functions.
+scored seed by seed. The scripted limit driver (``REFERENCE_DRIVER``) can take
+the protagonist's place as a fixed victim (:meth:`Evaluator.evaluate_fixed`).
+
+**Fixed episodes.** Every model is evaluated on the same episodes: the reset
+keys come from :func:`start_keys` (one fixed seed, starts spread evenly around
+the lap, every other start draw of the env, e.g. a per-episode grip, fixed by
+the key) and the perturbers' random draws from one fixed key, so two models
+differ only by how they drive, and per-seed comparisons can be paired.
+
+Episodes run vmapped (seeds x episodes), through the same turn step as
+training (:func:`rararl_jax.rollout.turn`), in one compiled program per
+(env, protagonist network, perturber, sizes), shared by every config and
+snapshot with those shapes. Per episode: total progress (eq. 2), pure progress
+(eq. 3), catastrophe reward, whether it had a catastrophe step (``crashed``),
+plus the appendix's cumulative temporal value differences TD_P / TD_A when both
+agents have value functions. :func:`evaluate_run` can keep each snapshot's
+rows in a cache folder, so a killed evaluation resumes where it stopped.
 
 The CLI (``python -m rararl_jax.evaluate``) is :func:`rararl_jax.cli.evaluate_main`.
 """
 
 from __future__ import annotations
 
+import functools
+import json
 import math
+import os
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -32,25 +51,33 @@ import numpy as np
 
 from rararl_jax import build, rollout, schedule
 from rararl_jax._xla import jit
-from rararl_jax.config import Config
-from rararl_jax.env import scripted
+from rararl_jax.config import Config, ConfigError
+from rararl_jax.env import make_env, scripted
+from rararl_jax.episodes import EVAL_SEED, EpisodeMetrics, Recording, run_episodes, start_keys  # re-exported
 from rararl_jax.rollout import Actor, random_actor, scripted_actor  # re-exported: the evaluator's actors
 from rararl_jax.rundir import RunDir
 
 CONDITIONS = ("none", "random", "adversarial")
 # Scripted adversaries usable wherever a trained one is (``--adversary NAME``).
 SCRIPTED_ADVERSARIES = {"wall_seeker": scripted.wall_seeker}
-EVAL_SEED = 20_190_520  # fixed: every model is evaluated on the same episodes
+# Scripted policies that can take either side of an evaluation.
+SCRIPTED_POLICIES = {"scripted_driver": scripted.scripted_driver, **SCRIPTED_ADVERSARIES}
+REFERENCE_DRIVER = "scripted_driver"  # the fixed victim of every attacker
 
 Array = jax.Array
 
 
 class TrainedAgent(NamedTuple):
-    """One seed of a trained agent: its run's config, its parameters and the lambda it trained with."""
+    """One seed of a trained agent: its run's config, its parameters and the lambda it trained with.
+
+    ``source`` names where it came from (run directory, snapshot step, seed), for
+    tables and for the evaluation cache.
+    """
 
     config: Config
     params: Any
     risk_lambda: Any
+    source: str = ""
 
 
 def network_actor(config: Config, agent: str, params: Any, risk_lambda: Any = None) -> Actor:
@@ -98,112 +125,78 @@ def load_adversary(spec: str) -> Any:
     return final_adversary(spec)
 
 
-class EpisodeMetrics(NamedTuple):
-    """Per-episode sums [E] (float32)."""
-
-    total_progress: Array
-    pure_progress: Array
-    catastrophe: Array
-    reward: Array
-    length: Array
-    perturbations: Array
-    td_p: Array
-    td_a: Array
+@functools.lru_cache(maxsize=16)
+def _eval_env(track: str, obs_type: str, view: str, max_steps: int) -> Any:
+    """One env object per evaluation setting, so that configs with the same env share programs."""
+    return make_env(track, obs_type=obs_type, view=view, max_steps=max_steps)
 
 
-class Recording(NamedTuple):
-    """What :func:`run_episodes` records per step, leading axes [T, E].
+def evaluation_env(config: Config, max_steps: int | None = None) -> Any:
+    """The env a config is evaluated in (episodes of ``max_steps``, default ``config.eval.max_steps``)."""
+    try:
+        return _eval_env(config.env.track, config.env.obs_type, config.env.view,
+                         max_steps or config.eval.max_steps)
+    except ValueError as err:
+        raise ConfigError(f"config key 'env': {err}") from None
+
+
+class Side(NamedTuple):
+    """One side of an evaluation as static data (hashable: it keys the compiled programs).
 
     Attributes:
-      frames: uint8 [T, E, 84, 84, 3], the camera view before each step (None
-        when recorded without frames).
-      actors: int32 [T, E], who acted.
-      metrics: the env's step metrics and ``done``, each [T, E], zero after an
-        episode ended.
+      name: ``"network"`` (an ensemble DQN), ``"random"``, or a key of ``SCRIPTED_POLICIES``.
+      network: the flax network (``"network"`` only).
+      risk_sign: ``ensemble.RISK_AVERSE`` or ``RISK_SEEKING`` (``"network"`` only).
     """
 
-    frames: Array
-    actors: Array
-    metrics: dict
+    name: str
+    network: Any = None
+    risk_sign: float = 0.0
+
+    @classmethod
+    def learner(cls, config: Config, agent: str) -> Side:
+        """The trained ``agent`` ("protagonist" | "adversary") of ``config``."""
+        spec = build.learner_spec(config, schedule.ACTOR_NAMES.index(agent))
+        return cls("network", spec.network, spec.risk_sign)
+
+    def actor(self, env: Any, params: Any, risk_lambda: Any) -> Actor:
+        if self.name == "network":
+            return rollout.network_actor(self.network.apply, params, risk_lambda, self.risk_sign)
+        if self.name == "random":
+            return random_actor()
+        return scripted_actor(SCRIPTED_POLICIES[self.name], env)
 
 
-def _td_credit(protagonist: Actor, perturber: Actor | None):
-    """``V~(obs, who)`` for the appendix's TD_P / TD_A, or None without two value functions.
+@functools.lru_cache(maxsize=64)
+def _program(env: Any, protagonist: Side, perturber: Side | None, seeded: str, episodes: int,
+             max_steps: int, perturb_every: int, td_credit: bool) -> Callable:
+    """``fn(prot_params, prot_lambda, adv_params, adv_lambda, starts, key) -> EpisodeMetrics [S, E]``, jitted.
 
-    V~ is the protagonist's V* on its turns and minus the adversary's V* on the adversary's.
+    ``seeded`` names the side whose params and lambda carry the seed axis S
+    (``"protagonist"`` or ``"perturber"``); the other side's are shared.
     """
-    if perturber is None or protagonist.value is None or perturber.value is None:
-        return None
-    return lambda obs, who: jnp.where(who == schedule.PROTAGONIST, protagonist.value(obs), -perturber.value(obs))
 
+    def one(prot_params, prot_lambda, adv_params, adv_lambda, starts, key):
+        pert = None if perturber is None else perturber.actor(env, adv_params, adv_lambda)
+        return run_episodes(env, protagonist.actor(env, prot_params, prot_lambda), pert, key,
+                            num_episodes=episodes, max_steps=max_steps, perturb_every=perturb_every,
+                            starts=starts, td_credit=td_credit)
 
-def run_episodes(
-    env: Any,
-    protagonist: Actor,
-    perturber: Actor | None,
-    key: Array,
-    *,
-    num_episodes: int,
-    max_steps: int,
-    perturb_every: int = 10,
-    record: bool = False,
-    frames: bool = True,
-    view: str | None = None,
-):
-    """Run ``num_episodes`` vmapped episodes of ``max_steps`` with an optional perturber.
-
-    The perturber (if any) takes one action after every ``perturb_every``
-    protagonist actions: the turn step of training (:func:`rararl_jax.rollout.turn`)
-    with Xi = (0, perturb_every, 1); its turns have the ``ADVERSARY`` id. Metrics
-    stop accumulating when an episode is done.
-
-    Returns:
-      :class:`EpisodeMetrics` of shape [E]; with ``record`` also a
-      :class:`Recording` of every step: with ``frames``, the camera ``view``
-      (default the env's), rendered even for ``state`` observations.
-    """
-    keys = jax.random.split(key, num_episodes + 1)
-    state = jax.vmap(env.reset)(keys[1:])
-    turns = schedule.Turns(0, perturb_every, 1, None if perturber is None else schedule.ADVERSARY)
-    tilde_v = _td_credit(protagonist, perturber)
-    zeros = jnp.zeros((num_episodes,), jnp.float32)
-
-    def body(carry, t):
-        st, alive, acc, k, prev_v, prev_who = carry
-        k, k_p, k_a = jax.random.split(k, 3)
-        step = rollout.turn(env, turns, t, st, protagonist, perturber, (k_p, k_a))
-        v_now = zeros if tilde_v is None else tilde_v(st.obs, step.who)
-        # TD(s_{i-1}, a_{i-1}) = V~(s_i) - V~(s_{i-1}), credited to whoever acted at i-1.
-        td = jnp.where(t > 0, v_now - prev_v, 0.0) * alive
-        acc = rollout.add_step(acc, step.state.metrics, alive)._replace(
-            perturbations=acc.perturbations + alive * (step.who == schedule.ADVERSARY),
-            td_p=acc.td_p + jnp.where(prev_who == schedule.PROTAGONIST, td, 0.0),
-            td_a=acc.td_a + jnp.where(prev_who == schedule.ADVERSARY, td, 0.0),
-        )
-        out = None
-        if record:
-            met = {name: v * alive for name, v in {**step.state.metrics, "done": step.state.done}.items()}
-            images = jax.vmap(lambda ps: env.render(ps, view))(st.pipeline_state) if frames else None
-            out = Recording(images, jnp.full((num_episodes,), step.who), met)
-        alive = alive * (1.0 - step.state.done)
-        return (step.state, alive, acc, k, v_now, step.who), out
-
-    carry0 = (state, jnp.ones_like(zeros), EpisodeMetrics(*([zeros] * 8)), keys[0], zeros,
-              jnp.int32(schedule.PROTAGONIST))
-    (_, _, acc, _, _, _), rec = jax.lax.scan(body, carry0, jnp.arange(max_steps))
-    return (acc, rec) if record else acc
+    axes = (0, 0, None, None) if seeded == "protagonist" else (None, None, 0, 0)
+    return jit(jax.vmap(one, in_axes=(*axes, None, None)))
 
 
 def evaluate_actors(env: Any, protagonist: Actor, perturber: Actor | None, *, num_episodes: int,
                     max_steps: int, perturb_every: int = 10) -> dict[str, float]:
-    """Jit and run :func:`run_episodes` from the fixed evaluation seed; its :func:`summarize`."""
+    """Jit and run :func:`run_episodes` on the fixed evaluation episodes (:func:`start_keys`); its :func:`summarize`."""
+    starts = start_keys(env, num_episodes)
     fn = jit(lambda key: run_episodes(env, protagonist, perturber, key, num_episodes=num_episodes,
-                                      max_steps=max_steps, perturb_every=perturb_every))
+                                      max_steps=max_steps, perturb_every=perturb_every, starts=starts))
     return summarize(jax.device_get(fn(jax.random.key(EVAL_SEED))))
 
 
 def summarize(metrics: EpisodeMetrics) -> dict[str, float]:
-    """Mean and std over episodes of every per-episode metric."""
+    """Mean and std over episodes of every per-episode metric (``crashed``'s mean: the share of episodes)."""
     out: dict[str, float] = {}
     for name, value in metrics._asdict().items():
         v = np.asarray(value, np.float64).reshape(-1)
@@ -217,52 +210,82 @@ def _seed_slice(tree: Any, i: int) -> Any:
     return jax.tree.map(lambda x: jnp.asarray(x)[i], tree)
 
 
+def _per_seed(metrics: EpisodeMetrics) -> list[dict[str, float]]:
+    metrics = jax.device_get(metrics)
+    return [summarize(_seed_slice(metrics, i)) for i in range(np.asarray(metrics.length).shape[0])]
+
+
+def describe(attacker: Any) -> str:
+    """What a condition's perturber is, in a few words (``attacker`` as in ``Evaluator.attackers``)."""
+    if attacker is None:
+        return "none"
+    if is_scripted(attacker):
+        return attacker
+    return attacker.source or f"trained adversary of {attacker.config.name}"
+
+
 class Evaluator:
-    """Evaluates a run's snapshots (all seeds) under the three conditions, compiling once.
+    """Evaluates a config's protagonists (all seeds), or a scripted victim, under its conditions.
 
     Args:
-      config: the protagonist run's config.
-      adversary: a :class:`TrainedAgent` adversary (one seed), the name of a
-        scripted one (``SCRIPTED_ADVERSARIES``), or None (then the
-        ``adversarial`` condition is skipped).
+      config: the protagonist run's config (its env and network shapes).
+      adversary: the ``adversarial`` condition's perturber: a :class:`TrainedAgent`
+        adversary (one seed), the name of a scripted one (``SCRIPTED_ADVERSARIES``),
+        or None (no ``adversarial`` condition).
+      attackers: further conditions, ``{name: TrainedAgent or scripted name}``
+        (e.g. ``{"wall_seeker": "wall_seeker", "advscripted": ...}``).
       episodes, max_steps: per condition and seed (default: the config's eval section).
       perturb_every: protagonist actions between two perturbation actions
         (default: the config's ``eval.perturb_every``, the paper's 10).
+      td_conditions: the conditions whose TD_P / TD_A are summed (they cost a
+        second network pass per step; the others report 0).
+
+    Attributes:
+      attackers: ``{condition: perturber}`` in order: ``none`` (None), ``random``, then the others.
+      starts: the fixed reset keys [episodes] (:func:`start_keys`).
     """
 
     def __init__(self, config: Config, adversary: TrainedAgent | str | None = None, *,
-                 episodes: int | None = None, max_steps: int | None = None,
-                 perturb_every: int | None = None):
+                 attackers: Mapping[str, Any] | None = None, episodes: int | None = None,
+                 max_steps: int | None = None, perturb_every: int | None = None,
+                 td_conditions: Sequence[str] = ("adversarial",)):
         self.config = config
+        self.td_conditions = tuple(td_conditions)
         self.episodes = episodes or config.eval.episodes
         self.max_steps = max_steps or config.eval.max_steps
         self.perturb_every = perturb_every or config.eval.perturb_every
-        self.env = build.build_env(config, max_steps=self.max_steps)
+        self.env = evaluation_env(config, self.max_steps)
         self.adversary = adversary
-        self._fns: dict[str, Callable] = {}
-
-    def _fn(self, condition: str) -> Callable:
-        if condition in self._fns:
-            return self._fns[condition]
-        cfg, env = self.config, self.env
-
-        def one_seed(prot_params, prot_lambda, adv_params, key):
-            prot = network_actor(cfg, "protagonist", prot_params, prot_lambda)
-            if condition == "none":
-                pert = None
-            elif condition == "random":
-                pert = random_actor()
-            else:
-                pert = adversary_actor(self.adversary, env, adv_params)
-            return run_episodes(env, prot, pert, key, num_episodes=self.episodes,
-                                max_steps=self.max_steps, perturb_every=self.perturb_every)
-
-        fn = jit(jax.vmap(one_seed, in_axes=(0, 0, None, None)))
-        self._fns[condition] = fn
-        return fn
+        self.attackers: dict[str, Any] = {"none": None, "random": "random"}
+        if adversary is not None:
+            self.attackers["adversarial"] = adversary
+        self.attackers.update(attackers or {})
+        self.starts = start_keys(self.env, self.episodes)
 
     def conditions(self) -> tuple[str, ...]:
-        return CONDITIONS if self.adversary is not None else CONDITIONS[:2]
+        return tuple(self.attackers)
+
+    def spec(self) -> dict[str, Any]:
+        """What these evaluations depend on besides the protagonist (JSON; keys the evaluation cache)."""
+        return {"episodes": self.episodes, "max_steps": self.max_steps, "perturb_every": self.perturb_every,
+                "seed": EVAL_SEED, "env": [self.config.env.track, self.config.env.obs_type],
+                "conditions": {c: describe(a) for c, a in self.attackers.items()},
+                "td_conditions": list(self.td_conditions)}
+
+    def _perturber(self, condition: str) -> tuple[Side | None, Any, Any]:
+        attacker = self.attackers[condition]
+        if attacker is None:
+            return None, None, None
+        if is_scripted(attacker):
+            return Side(attacker), None, None
+        return Side.learner(attacker.config, "adversary"), attacker.params, np.float32(attacker.risk_lambda)
+
+    def _run(self, protagonist: Side, condition: str, prot_params: Any, prot_lambda: Any) -> list[dict]:
+        pert, adv_params, adv_lambda = self._perturber(condition)
+        fn = _program(self.env, protagonist, pert, "protagonist", self.episodes, self.max_steps,
+                      self.perturb_every, condition in self.td_conditions)
+        return _per_seed(fn(prot_params, prot_lambda, adv_params, adv_lambda, self.starts,
+                            jax.random.key(EVAL_SEED)))
 
     def evaluate(self, protagonist_params: Any, condition: str,
                  risk_lambda: Any = None) -> list[dict[str, float]]:
@@ -273,11 +296,11 @@ class Evaluator:
         num_seeds = jax.tree.leaves(protagonist_params)[0].shape[0]
         lam = np.full((num_seeds,), self.config.protagonist.risk_lambda, np.float32) if risk_lambda is None \
             else np.asarray(risk_lambda, np.float32)
-        trained = condition == "adversarial" and self.adversary is not None and not is_scripted(self.adversary)
-        adv_params = self.adversary.params if trained else None
-        metrics = self._fn(condition)(protagonist_params, lam, adv_params, jax.random.key(EVAL_SEED))
-        metrics = jax.device_get(metrics)
-        return [summarize(_seed_slice(metrics, i)) for i in range(num_seeds)]
+        return self._run(Side.learner(self.config, "protagonist"), condition, protagonist_params, lam)
+
+    def evaluate_fixed(self, policy: str, condition: str) -> dict[str, float]:
+        """Evaluate the scripted ``policy`` (a key of ``SCRIPTED_POLICIES``, e.g. the limit driver) as the victim."""
+        return self._run(Side(policy), condition, None, np.zeros((1,), np.float32))[0]
 
 
 def run_hparams(run: RunDir, config: Config | None = None) -> dict[str, build.AgentHParams]:
@@ -292,17 +315,43 @@ def final_adversary(run_dir: str | Path, seed_index: int = 0) -> TrainedAgent:
     config = run.config()
     if not config.learns_adversary:
         raise ValueError(f"{run_dir} ({config.name}) has no learned adversary")
+    step = run.snapshot_list()[-1][0] if run.snapshot_list() else None
     params = run.load_snapshot()["adversary"]
     lam = run_hparams(run, config)["adversary"].risk_lambda[seed_index]
-    return TrainedAgent(config, _seed_slice(params, seed_index), np.float32(lam))
+    seed = run.seeds(config)[seed_index]
+    return TrainedAgent(config, _seed_slice(params, seed_index), np.float32(lam),
+                        source=f"{config.name} adversary, snapshot {step}, seed {seed} ({Path(run_dir).resolve()})")
 
 
-def evaluate_run(run_dir: str | Path, adversary: Any = None, *,
-                 all_snapshots: bool = True, perturb_every: int | None = None,
-                 log: Callable[[str], None] = print) -> list[dict]:
+def _cached(path: Path | None, spec: Mapping[str, Any], compute: Callable[[], list[dict]]) -> list[dict]:
+    """``compute()``'s rows, kept in ``path`` (JSON with ``spec``): reused while the spec is the same."""
+    if path is not None and path.exists():
+        try:
+            saved = json.loads(path.read_text())
+            if saved.get("spec") == json.loads(json.dumps(spec)):
+                return saved["rows"]
+        except (ValueError, KeyError):
+            pass  # a file cut short by a kill: evaluate again
+    rows = compute()
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps({"spec": spec, "rows": rows}))
+        os.replace(tmp, path)
+    return rows
+
+
+def evaluate_run(run_dir: str | Path, adversary: Any = None, *, attackers: Mapping[str, Any] | None = None,
+                 all_snapshots: bool = True, perturb_every: int | None = None, episodes: int | None = None,
+                 max_steps: int | None = None, td_conditions: Sequence[str] = ("adversarial",),
+                 cache: str | Path | None = None, log: Callable[[str], None] = print) -> list[dict]:
     """Curve rows (see :mod:`rararl_jax.report`) for every snapshot, seed and condition.
 
     Each seed's protagonist acts with the lambda it was trained with (hparams.json).
+    ``adversary``, ``attackers``, ``episodes``, ``max_steps``, ``perturb_every``,
+    ``td_conditions``: as for :class:`Evaluator`. With ``cache`` (a folder), each snapshot's rows
+    are kept in ``cache/STEP.json`` and reused by a later call with the same
+    evaluation settings, so a killed evaluation resumes at the snapshot it was on.
     """
     run = RunDir(run_dir)
     config = run.config()
@@ -310,23 +359,49 @@ def evaluate_run(run_dir: str | Path, adversary: Any = None, *,
     if not snaps:
         raise FileNotFoundError(f"{run_dir} has no policy snapshots (snapshots/)")
     lam = run_hparams(run, config)["protagonist"].risk_lambda
-    evaluator = Evaluator(config, adversary, perturb_every=perturb_every)
+    evaluator = Evaluator(config, adversary, attackers=attackers, episodes=episodes, max_steps=max_steps,
+                          perturb_every=perturb_every, td_conditions=td_conditions)
+    spec = {**evaluator.spec(), "run": config.name, "seeds": seeds}
     rows = []
     for step, _ in (snaps if all_snapshots else snaps[-1:]):
-        params = run.load_snapshot(step)["protagonist"]
-        for condition in evaluator.conditions():
-            for seed, summary in zip(seeds, evaluator.evaluate(params, condition, lam)):
-                rows.append({"config": config.name, "seed": seed, "step": step,
-                             "condition": condition, **summary})
-        log(f"[{config.name}] evaluated snapshot at step {step:,}")
+        def compute(step=step):
+            params = run.load_snapshot(step)["protagonist"]
+            out = [{"config": config.name, "seed": seed, "step": step, "condition": condition, **summary}
+                   for condition in evaluator.conditions()
+                   for seed, summary in zip(seeds, evaluator.evaluate(params, condition, lam))]
+            log(f"[{config.name}] evaluated snapshot at step {step:,}")
+            return out
+
+        rows += _cached(None if cache is None else Path(cache) / f"{step}.json", {**spec, "step": step}, compute)
     return rows
+
+
+def evaluate_reference(config: Config, adversary: Any = None, *, attackers: Mapping[str, Any] | None = None,
+                       policy: str = REFERENCE_DRIVER, perturb_every: int | None = None,
+                       episodes: int | None = None, max_steps: int | None = None,
+                       cache: str | Path | None = None, log: Callable[[str], None] = print) -> list[dict]:
+    """Rows of a scripted victim (default the limit driver) under every condition, on ``config``'s episodes.
+
+    One row per condition, with ``config`` = ``policy``, seed 0 and step 0 (a
+    scripted policy has neither seeds nor snapshots). ``cache``: a JSON file.
+    """
+    evaluator = Evaluator(config, adversary, attackers=attackers, episodes=episodes, max_steps=max_steps,
+                          perturb_every=perturb_every)
+
+    def compute():
+        out = [{"config": policy, "seed": 0, "step": 0, "condition": c, **evaluator.evaluate_fixed(policy, c)}
+               for c in evaluator.conditions()]
+        log(f"[{policy}] evaluated (fixed reference)")
+        return out
+
+    return _cached(None if cache is None else Path(cache), {**evaluator.spec(), "run": policy}, compute)
 
 
 def format_table(rows: Sequence[dict]) -> str:
     """A readable table of the final snapshot's results (mean ± std over episodes and seeds)."""
     last = max(r["step"] for r in rows)
-    lines = [f"{'condition':<12} {'total progress':>18} {'pure progress':>18} {'catastrophe':>16}"]
-    for cond in CONDITIONS:
+    lines = [f"{'condition':<12} {'total progress':>18} {'pure progress':>18} {'catastrophe':>16} {'crashed':>8}"]
+    for cond in dict.fromkeys(r["condition"] for r in rows):
         sel = [r for r in rows if r["step"] == last and r["condition"] == cond]
         if not sel:
             continue
@@ -336,16 +411,18 @@ def format_table(rows: Sequence[dict]) -> str:
             spread = math.sqrt(np.mean([r[f"{key}_std"] ** 2 for r in sel]) + vals.var())
             return f"{vals.mean():8.2f} ± {spread:6.2f}"
 
+        crashed = np.mean([r["crashed"] for r in sel])
         lines.append(f"{cond:<12} {cell('total_progress'):>18} {cell('pure_progress'):>18} "
-                     f"{cell('catastrophe'):>16}")
+                     f"{cell('catastrophe'):>16} {crashed:8.0%}")
     return "\n".join(lines)
 
 
 __all__ = [
-    "Actor", "CONDITIONS", "EVAL_SEED", "EpisodeMetrics", "Evaluator", "Recording", "SCRIPTED_ADVERSARIES",
-    "TrainedAgent", "adversary_actor", "describe_adversary", "evaluate_actors", "evaluate_run",
+    "Actor", "CONDITIONS", "EVAL_SEED", "EpisodeMetrics", "Evaluator", "REFERENCE_DRIVER", "Recording",
+    "SCRIPTED_ADVERSARIES", "SCRIPTED_POLICIES", "Side", "TrainedAgent", "adversary_actor", "describe",
+    "describe_adversary", "evaluate_actors", "evaluate_reference", "evaluate_run", "evaluation_env",
     "final_adversary", "format_table", "is_scripted", "load_adversary", "network_actor", "random_actor",
-    "run_episodes", "run_hparams", "scripted_actor", "summarize",
+    "run_episodes", "run_hparams", "scripted_actor", "start_keys", "summarize",
 ]
 
 if __name__ == "__main__":  # ``python -m rararl_jax.evaluate``: the CLI lives in rararl_jax.cli

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import csv
 import json
-from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from rararl_jax import evaluate as ev
-from rararl_jax.cli import evaluate_main, reproduce_main
+from rararl_jax.cli import evaluate_main
 from rararl_jax.build import build_env
-from rararl_jax.config import CONFIG_NAMES, load_config
+from rararl_jax.config import load_config
 from rararl_jax.env import make_env, scripted_driver, wall_seeker
 
 EPISODES, STEPS = 6, 300
@@ -44,7 +43,8 @@ def test_wall_seeker_as_adversary_is_worse_than_random(env):
     seek = _run(env, ev.scripted_actor(wall_seeker, env))
     # one perturbation after every 10 protagonist steps
     assert abs(rand["perturbations"] - STEPS / 11) <= 1
-    assert seek["catastrophe"] < rand["catastrophe"] - 0.5, (seek["catastrophe"], rand["catastrophe"])
+    assert seek["catastrophe"] < rand["catastrophe"] - 0.25, (seek["catastrophe"], rand["catastrophe"])
+    assert seek["crashed"] > rand["crashed"], (seek["crashed"], rand["crashed"])  # a share of episodes
 
 
 def test_recorded_frames_are_images(env):
@@ -53,6 +53,54 @@ def test_recorded_frames_are_images(env):
                              num_episodes=1, max_steps=23, record=True)
     assert rec.frames.shape == (23, 1, 84, 84, 3) and rec.frames.dtype == np.uint8
     assert list(np.asarray(rec.actors)[:, 0]).count(1) == 2  # steps 10 and 21
+
+
+def test_fixed_starts_are_spread_around_the_lap_and_shared_by_every_model():
+    cfg_a, cfg_b = load_config("dqn", "smoke"), load_config("bsdqnadvriskaverse", "smoke")
+    a, b = ev.Evaluator(cfg_a, episodes=8), ev.Evaluator(cfg_b, episodes=8)
+    np.testing.assert_array_equal(jax.random.key_data(a.starts), jax.random.key_data(b.starts))
+    # An env built separately, as another process would: the same keys, the same start states.
+    other = make_env(cfg_b.env.track, obs_type=cfg_b.env.obs_type, max_steps=cfg_b.eval.max_steps)
+    np.testing.assert_array_equal(jax.random.key_data(ev.start_keys(other, 8)), jax.random.key_data(a.starts))
+    state_a, state_b = jax.vmap(a.env.reset)(a.starts), jax.vmap(other.reset)(b.starts)
+    for x, y in zip(jax.tree.leaves(state_a.pipeline_state), jax.tree.leaves(state_b.pipeline_state)):
+        np.testing.assert_array_equal(x, y)
+    # One start in each eighth of the lap.
+    s = np.asarray(state_a.pipeline_state.car.s) % float(a.env.track.length)
+    assert sorted((s // (float(a.env.track.length) / 8)).astype(int)) == list(range(8))
+    assert len(np.unique(np.asarray(state_a.pipeline_state.car.speed))) == 8  # other draws differ by episode
+
+
+def test_two_models_drive_the_same_episodes(env):
+    """Different drivers see the same first observations and the same random perturbation steps."""
+    starts = ev.start_keys(env, 3)
+    out = []
+    for action in (1, 4):
+        const = ev.Actor(lambda k, s, a=action: jnp.full((s.obs.shape[0],), a, jnp.int32))
+        _, rec = jax.jit(lambda k, c=const: ev.run_episodes(
+            env, c, ev.random_actor(), k, num_episodes=3, max_steps=12, starts=starts, record=True,
+            frames=False))(jax.random.key(ev.EVAL_SEED))
+        out.append(rec)
+    np.testing.assert_array_equal(out[0].actors, out[1].actors)
+    assert not np.array_equal(out[0].metrics["speed"], out[1].metrics["speed"])  # they do drive differently
+    first = [jax.vmap(env.reset)(starts).obs for _ in range(2)]
+    np.testing.assert_array_equal(*first)
+
+
+def test_the_scripted_victim_and_named_attackers(smoke_runs):
+    cfg = load_config("bsdqn", "smoke")
+    adv = ev.final_adversary(smoke_runs / "bsdqnadvriskaverse")
+    assert "bsdqnadvriskaverse adversary, snapshot 480, seed 0" in adv.source
+    e = ev.Evaluator(cfg, adv, attackers={"wall_seeker": "wall_seeker"}, episodes=3, max_steps=40)
+    assert e.conditions() == ("none", "random", "adversarial", "wall_seeker")
+    alone = e.evaluate_fixed(ev.REFERENCE_DRIVER, "none")
+    driver = ev.scripted_actor(scripted_driver, e.env)
+    want = ev.evaluate_actors(e.env, driver, None, num_episodes=3, max_steps=40)
+    for k in ("total_progress", "catastrophe", "crashed", "length"):
+        assert alone[k] == pytest.approx(want[k]), k
+    seek = e.evaluate_fixed(ev.REFERENCE_DRIVER, "wall_seeker")
+    assert seek["perturbations"] == pytest.approx(40 // 11 + (40 % 11 == 10))
+    assert e.evaluate_fixed(ev.REFERENCE_DRIVER, "adversarial")["perturbations"] == seek["perturbations"]
 
 
 def test_evaluate_cli_on_a_trained_run(smoke_runs, capsys):
@@ -82,28 +130,6 @@ def test_evaluate_cli_with_the_scripted_wall_seeker(smoke_runs, tmp_path, capsys
 def test_evaluate_cli_errors_on_missing_run(tmp_path, capsys):
     assert evaluate_main([str(tmp_path / "nothing")]) == 2
     assert "error: " in capsys.readouterr().err
-
-
-def test_reproduce_smoke_writes_every_file(smoke_results):
-    assert reproduce_main(["--scale", "smoke", "--seeds", "1", "--out", str(smoke_results),
-                           "--wall-seeker"]) == 0
-    for name in ("table1.md", "table1.csv", "curves_none.png", "curves_random.png",
-                 "curves_adversarial.png", "td_credit.png", "filmstrip.png", "curves.jsonl",
-                 "index.md", "meta.json"):
-        assert (smoke_results / name).stat().st_size > 0, name
-        if name != "td_credit.png":  # a scripted adversary has no value function
-            assert (smoke_results / "wall-seeker" / name).stat().st_size > 0, name
-    assert not (smoke_results / "wall-seeker" / "td_credit.png").exists()
-    assert "scripted wall_seeker" in (smoke_results / "wall-seeker" / "table1.md").read_text()
-    assert "final bsdqnadvriskaverse adversary" in (smoke_results / "table1.md").read_text()
-    with open(smoke_results / "table1.csv") as f:
-        table = list(csv.DictReader(f))
-    assert {r["config"] for r in table} == set(CONFIG_NAMES)
-    assert {r["condition"] for r in table} == set(ev.CONDITIONS)
-    index = (smoke_results / "index.md").read_text()
-    for fig in ("curves_none.png", "filmstrip.png", "Table 1"):
-        assert fig in index
-    assert Path(smoke_results / "curves.jsonl").read_text().count("\n") >= 6 * 3
 
 
 def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
