@@ -1,122 +1,169 @@
-"""The paper's four robustness claims, checked against a Table 1 (:func:`rararl_jax.report.table1`).
+"""The paper's four robustness claims, each marked holds / does not hold / inconclusive from intervals.
 
-Comparisons use "best" catastrophe reward per episode (higher is better).
+The statistic is each seed's catastrophe reward per episode (higher is
+better) averaged over the last ``window`` (3) snapshots, from curve rows (see
+:mod:`rararl_jax.report`). Configurations share seeds and every model drives
+the same evaluation episodes, so a comparison "A beats B" is the per-seed
+difference ``d_s = A_s - B_s`` over the seeds both have, with its 95% paired
+bootstrap interval (:func:`rararl_jax.stats.paired_difference`). A seed is one
+replicate of the whole experiment, so a claim made of several comparisons
+averages them per seed first (one pooled ``d_s``) and bootstraps that.
+
+Verdict of an interval [lo, hi] of a difference claimed to be positive:
+
+* **holds**: lo > 0 (the improvement is there in the interval's every resample);
+* **does not hold**: hi <= 0 (no improvement in any resample: A is worse, or
+  exactly as good, e.g. both never crash);
+* **inconclusive**: otherwise, or with fewer than two shared seeds (no interval),
+  or when a configuration the claim needs is missing.
+
+Claims (a)-(c) are judged on their pooled difference; (d), "best of all",
+holds only if each of its comparisons holds and does not hold if any does not.
+
+  (a) adversarial perturbation is stronger than random: random - adversarial,
+      over the six configurations;
+  (b) training with perturbation improves robustness: bsdqnrand, bsdqnadv and
+      their risk-averse variants minus bsdqn, under random and adversarial tests;
+  (c) the risk terms improve robustness: bsdqnrandriskaverse - bsdqnrand and
+      bsdqnadvriskaverse - bsdqnadv, under random and adversarial tests;
+  (d) bsdqnadvriskaverse has the best catastrophe reward under adversarial
+      attack: bsdqnadvriskaverse minus each other configuration.
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
-from rararl_jax.report import ordered_configs
+import numpy as np
+
+from rararl_jax import stats
+from rararl_jax.report import CONFIG_ORDER, window_values
 
 PERTURB_TRAINED = ("bsdqnrand", "bsdqnrandriskaverse", "bsdqnadv", "bsdqnadvriskaverse")
 RISK_PAIRS = (("bsdqnrandriskaverse", "bsdqnrand"), ("bsdqnadvriskaverse", "bsdqnadv"))
+METHOD = "bsdqnadvriskaverse"
+HOLDS, FAILS, INCONCLUSIVE = "holds", "does not hold", "inconclusive"
+WINDOW = 3
+
+# A comparison: (better, better's condition, worse, worse's condition), claimed better > worse.
+Comparison = tuple[str, str, str, str]
 
 
-def _best(table: Mapping, cfg: str, cond: str) -> float | None:
-    e = table.get(cfg, {}).get(cond)
-    return None if e is None else float(e["best"])
+def verdict(diff: stats.Interval | None) -> str:
+    """holds / does not hold / inconclusive for an interval of a difference claimed positive."""
+    if diff is None or diff.n < 2:
+        return INCONCLUSIVE
+    if diff.lo > 0.0:
+        return HOLDS
+    if diff.hi <= 0.0:
+        return FAILS
+    return INCONCLUSIVE
 
 
-def _majority(wins: int, total: int) -> bool:
-    return wins * 2 > total
+def _compare(values: Mapping[str, Mapping[str, Mapping[int, float]]], comp: Comparison,
+             level: float) -> dict[str, Any] | None:
+    """One comparison's numbers and verdict, or None when a side is missing."""
+    better, cond_b, worse, cond_w = comp
+    a, b = values.get(cond_b, {}).get(better), values.get(cond_w, {}).get(worse)
+    if not a or not b:
+        return None
+    diff = stats.paired_difference(a, b, level)
+    return {"better": better, "better_condition": cond_b, "worse": worse, "worse_condition": cond_w,
+            "a": float(np.mean(list(a.values()))), "b": float(np.mean(list(b.values()))),
+            "diff": diff, "verdict": verdict(diff)}
 
 
-def _pairwise_claim(table: Mapping, pairs: Sequence[tuple[str, str, str]], claim: str) -> dict:
-    """A claim that ``better`` beats ``worse`` (strictly) under ``cond`` for most ``pairs``."""
-    parts, wins, total, missing = [], 0, 0, []
-    for better, worse, cond in pairs:
-        a, b = _best(table, better, cond), _best(table, worse, cond)
-        if a is None or b is None:
-            name = f"{better if a is None else worse}/{cond}"
-            if name not in missing:
-                missing.append(name)
-            continue
-        ok = a > b
-        total += 1
-        wins += ok
-        parts.append(f"{cond}: {better} {a:.2f} {'>' if ok else '<='} {worse} {b:.2f}")
-    ev = f"{wins}/{total} comparisons: " + "; ".join(parts) if total else "needed configs missing"
+def _fmt(c: Mapping[str, Any]) -> str:
+    d = c["diff"]
+    if d is None:
+        return (f"{c['better']} ({c['better_condition']}) vs {c['worse']} ({c['worse_condition']}): "
+                "no shared seeds")
+    rng = f" [{d.lo:+.2f}, {d.hi:+.2f}]" if d.n >= 2 else " (one seed, no interval)"
+    return (f"{c['better']} ({c['better_condition']}) {c['a']:.2f} vs {c['worse']} ({c['worse_condition']}) "
+            f"{c['b']:.2f}: difference {d.mean:+.2f}{rng}, {c['verdict']}")
+
+
+def _pooled(values, comparisons: Sequence[Comparison], level: float) -> tuple[stats.Interval | None, list, list]:
+    """(interval of the per-seed mean difference over the available comparisons, their results, missing)."""
+    done, missing = [], []
+    for comp in comparisons:
+        r = _compare(values, comp, level)
+        if r is None:
+            missing.append(f"{comp[0]}/{comp[1]} or {comp[2]}/{comp[3]}")
+        else:
+            done.append(r)
+    if not done:
+        return None, done, missing
+    per_side = [(values[c["better_condition"]][c["better"]], values[c["worse_condition"]][c["worse"]])
+                for c in done]
+    shared = sorted(set.intersection(*(set(a) & set(b) for a, b in per_side)))
+    if not shared:
+        return None, done, missing
+    d = [float(np.mean([a[s] - b[s] for a, b in per_side])) for s in shared]
+    return stats.bootstrap_interval(d, level), done, missing
+
+
+def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, *,
+           every: bool = False) -> dict[str, Any]:
+    pooled, done, missing = _pooled(values, comparisons, level)
+    if missing and every:
+        v = INCONCLUSIVE if not any(c["verdict"] == FAILS for c in done) else FAILS
+    elif every:
+        verdicts = {c["verdict"] for c in done}
+        v = FAILS if FAILS in verdicts else HOLDS if verdicts == {HOLDS} else INCONCLUSIVE
+    else:
+        v = verdict(pooled) if not missing else INCONCLUSIVE
+    parts = []
+    if pooled is not None and not every:
+        rng = f" [{pooled.lo:+.2f}, {pooled.hi:+.2f}]" if pooled.n >= 2 else " (one seed, no interval)"
+        parts.append(f"mean difference over {len(done)} comparisons {pooled.mean:+.2f}{rng}, "
+                     f"{pooled.n} seeds")
+    parts += [_fmt(c) for c in done] or ["needed configs missing"]
     if missing:
-        ev += f" (missing: {', '.join(missing)})"
-    return {"claim": claim, "holds": _majority(wins, total) if total else None, "evidence": ev}
+        parts.append("missing: " + ", ".join(missing))
+    return {"claim": text, "verdict": v, "holds": {HOLDS: True, FAILS: False}.get(v),
+            "evidence": "; ".join(parts), "difference": None if every else pooled, "comparisons": done}
 
 
-def summarize_claims(table: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> list[dict[str, Any]]:
-    """Check the paper's four robustness claims against a Table 1.
+def claim_values(rows: Iterable[Mapping[str, Any]], window: int = WINDOW) -> dict[str, dict[str, dict[int, float]]]:
+    """``[condition][config][seed]`` -> the seed's catastrophe reward averaged over the last ``window`` snapshots."""
+    rows = list(rows)
+    conditions = dict.fromkeys(r["condition"] for r in rows)
+    return {c: window_values(rows, "catastrophe", c, window) for c in conditions}
 
-    Comparisons use "best" catastrophe reward (higher is better). Claims (a)-(c)
-    hold when strictly more than half of the available comparisons agree; (d)
-    when bsdqnadvriskaverse is strictly better than every other config (a tie
-    for the best, e.g. all at 0.00, does not single it out, so it does not hold).
 
-      (a) adversarial perturbation is stronger than random: adversarial < random
-          for most configs.
-      (b) training with perturbation improves robustness: bsdqnrand, bsdqnadv and
-          their risk-averse variants beat bsdqn under random and adversarial tests.
-      (c) the risk terms improve robustness: bsdqnrandriskaverse > bsdqnrand and
-          bsdqnadvriskaverse > bsdqnadv under random and adversarial tests.
-      (d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack.
+def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW,
+                     level: float = stats.LEVEL) -> list[dict[str, Any]]:
+    """Check the paper's four claims (see the module docstring) on curve rows.
 
     Args:
-      table: output of ``table1``.
+      rows: curve rows of the six configurations (other rows, e.g. the
+        scripted reference, are ignored).
+      window: snapshots averaged per seed (the last ``window``).
+      level: interval coverage.
 
     Returns:
-      Four dicts ``{"claim": str, "holds": bool | None, "evidence": str}``;
-      ``holds`` is None when the configs a claim needs are missing.
+      Four dicts ``{"claim", "verdict" (holds | does not hold | inconclusive),
+      "holds" (True | False | None), "evidence" (the numbers), "difference"
+      (the pooled Interval, or None), "comparisons" (each comparison's means,
+      difference Interval and verdict)}``.
     """
-    pairs_b = [(cfg, "bsdqn", cond) for cond in ("random", "adversarial") for cfg in PERTURB_TRAINED]
-    pairs_c = [(risk, plain, cond) for risk, plain in RISK_PAIRS for cond in ("random", "adversarial")]
+    values = claim_values(rows, window)
+    learned = [c for c in CONFIG_ORDER if any(c in by_cfg for by_cfg in values.values())]
+    comps_a = [(cfg, "random", cfg, "adversarial") for cfg in learned]
+    comps_b = [(cfg, cond, "bsdqn", cond) for cond in ("random", "adversarial") for cfg in PERTURB_TRAINED]
+    comps_c = [(risk, cond, plain, cond) for risk, plain in RISK_PAIRS for cond in ("random", "adversarial")]
+    comps_d = [(METHOD, "adversarial", cfg, "adversarial") for cfg in CONFIG_ORDER if cfg != METHOD]
     return [
-        _claim_adversary_stronger(table),
-        _pairwise_claim(
-            table, pairs_b,
-            "(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and "
-            "their risk-averse variants beat bsdqn under random and adversarial tests)."),
-        _pairwise_claim(
-            table, pairs_c,
-            "(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, "
-            "bsdqnadvriskaverse > bsdqnadv under random and adversarial tests)."),
-        _claim_method_best(table),
+        _claim("(a) Adversarial perturbation is stronger than random perturbation (catastrophe reward "
+               "under random minus under adversarial, over the six configs).", values, comps_a, level),
+        _claim("(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and their "
+               "risk-averse variants beat bsdqn under random and adversarial tests).", values, comps_b, level),
+        _claim("(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, bsdqnadvriskaverse "
+               "> bsdqnadv under random and adversarial tests).", values, comps_c, level),
+        _claim("(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack "
+               "(it beats each other config).", values, comps_d, level, every=True),
     ]
 
 
-def _claim_adversary_stronger(table: Mapping) -> dict[str, Any]:
-    """Claim (a): adversarial catastrophe < random catastrophe for most configs."""
-    parts, wins = [], 0
-    for cfg in ordered_configs(table):
-        adv, rnd = _best(table, cfg, "adversarial"), _best(table, cfg, "random")
-        if adv is None or rnd is None:
-            continue
-        ok = adv < rnd
-        wins += ok
-        parts.append(f"{cfg}: adv {adv:.2f} {'<' if ok else '>='} random {rnd:.2f}")
-    total = len(parts)
-    return {
-        "claim": "(a) Adversarial perturbation is stronger than random perturbation "
-                 "(adversarial catastrophe < random catastrophe for most configs).",
-        "holds": _majority(wins, total) if total else None,
-        "evidence": (f"{wins}/{total} configs: " + "; ".join(parts)) if total
-        else "no config has both random and adversarial results",
-    }
-
-
-def _claim_method_best(table: Mapping) -> dict[str, Any]:
-    """Claim (d): bsdqnadvriskaverse strictly best under adversarial attack (a tie does not count)."""
-    target = _best(table, "bsdqnadvriskaverse", "adversarial")
-    others = {c: _best(table, c, "adversarial") for c in ordered_configs(table)
-              if c != "bsdqnadvriskaverse" and _best(table, c, "adversarial") is not None}
-    if target is None or not others:
-        holds, ev = None, "bsdqnadvriskaverse or every other config lacks adversarial results"
-    else:
-        best_other = max(others, key=others.get)
-        holds = bool(target > others[best_other])
-        tie = " (a tie, not a win)" if target == others[best_other] else ""
-        ev = (f"bsdqnadvriskaverse {target:.2f} vs best other {best_other} "
-              f"{others[best_other]:.2f}{tie}; all: " +
-              ", ".join(f"{c} {v:.2f}" for c, v in others.items()))
-    return {
-        "claim": "(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack.",
-        "holds": holds,
-        "evidence": ev,
-    }
+__all__ = ["FAILS", "HOLDS", "INCONCLUSIVE", "claim_values", "summarize_claims", "verdict"]

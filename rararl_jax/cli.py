@@ -3,8 +3,9 @@
 * ``python -m rararl_jax.train --config NAME [--scale S] [--seeds S] [--set k=v ...] [--out DIR] [--resume]``
 * ``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker]``
 * ``python -m rararl_jax.reproduce --scale {smoke,cpu,paper} [--seeds S]``
+* ``python -m rararl_jax.results [RESULTS_DIR] [--readme README.md]``
 
-(``train.py``, ``evaluate.py`` and ``reproduce.py`` end in a two-line
+(``train.py``, ``evaluate.py``, ``reproduce.py`` and ``results.py`` end in a two-line
 ``__main__`` shim that calls the function here.) Every expected failure (bad
 config, unwritable output, missing or corrupt checkpoint) prints one
 ``error: ...`` line on stderr and exits with status 2.
@@ -115,15 +116,14 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
 def reproduce_main(argv: Sequence[str] | None = None) -> int:
     """``python -m rararl_jax.reproduce``: train the six configs, evaluate them, write Table 1 and figures."""
     p = argparse.ArgumentParser(prog="python -m rararl_jax.reproduce",
-                                description="Train the six configs, evaluate them, write Table 1 and figures.")
+                                description="Train the six configs, evaluate them, write Table 1 and figures. "
+                                            "Run it again on the same --out to resume a killed reproduction.")
     p.add_argument("--scale", default="cpu", help=f"one of {', '.join(SCALE_NAMES)} (default cpu)")
-    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seeds", type=int, default=5, help="seeds per config, vmapped (default 5)")
     p.add_argument("--out", default=None, help="results directory (default results/SCALE)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--stress-every", type=int, default=None, metavar="K",
                    help="also evaluate with one perturbation after every K protagonist actions")
-    p.add_argument("--wall-seeker", action="store_true",
-                   help="also evaluate with the scripted wall seeker as the adversary")
     args = p.parse_args(argv)
 
     def go() -> int:
@@ -131,8 +131,36 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
 
         if args.scale not in SCALE_NAMES:
             raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
-        reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
-                  stress_every=args.stress_every, wall_seeker=args.wall_seeker)
+        index = reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
+                          stress_every=args.stress_every)
+        return EXIT_INTERRUPTED if index is None else 0
+
+    return guard(go)
+
+
+def results_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rararl_jax.results [RESULTS_DIR] [--readme README.md]``: print or put the README's Results section."""
+    p = argparse.ArgumentParser(prog="python -m rararl_jax.results",
+                                description="Regenerate the README's Results section from a results folder "
+                                            "written by reproduce (its results.json and meta.json).")
+    p.add_argument("results_dir", nargs="?", default="docs/results")
+    p.add_argument("--readme", default=None, help="README to update in place (default: print the section)")
+    p.add_argument("--link", default=None, help="how the README links to the folder (default: RESULTS_DIR)")
+    args = p.parse_args(argv)
+
+    def go() -> int:
+        from rararl_jax import results
+
+        if not (Path(args.results_dir) / "results.json").exists():
+            raise FileNotFoundError(f"{args.results_dir} has no results.json (run reproduce into it first)")
+        link = args.link or Path(args.results_dir).as_posix()
+        if args.readme is None:
+            print(results.readme_section(args.results_dir, link), end="")
+        else:
+            try:
+                print(f"updated {results.update_readme(args.readme, args.results_dir, link)}")
+            except ValueError as err:
+                raise ConfigError(str(err)) from None
         return 0
 
     return guard(go)

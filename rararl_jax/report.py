@@ -6,44 +6,56 @@ training curves) live in :mod:`rararl_jax.figures`, which reads the same rows.
 Input is a list of *curve rows*, one per (config, seed, snapshot step,
 test condition), as written by the evaluator::
 
-    {"config": str, "seed": int, "step": int, "condition": "none"|"random"|"adversarial",
+    {"config": str, "seed": int, "step": int, "condition": str (CONDITION_ORDER),
      "total_progress": float, "pure_progress": float, "catastrophe": float,
-     "total_progress_std": float, "pure_progress_std": float, "catastrophe_std": float,
-     "episodes": int, "td_p": float (optional), "td_a": float (optional)}
+     "crashed": float (optional), "total_progress_std": float, "pure_progress_std": float,
+     "catastrophe_std": float, "episodes": int, "td_p": float (optional), "td_a": float (optional)}
 
 The metrics are per-episode means over the evaluation episodes of that snapshot
-(``*_std`` their std over episodes); ``td_p`` / ``td_a`` are the appendix's
-cumulative temporal value differences TD_P / TD_A, eqs. (vdiff_pro, vdiff_adv).
+(``*_std`` their std over episodes); ``crashed`` is the share of those episodes
+with a catastrophe step; ``td_p`` / ``td_a`` are the appendix's cumulative
+temporal value differences TD_P / TD_A, eqs. (vdiff_pro, vdiff_adv). The
+scripted limit driver, a fixed reference, has rows with ``config`` =
+``REFERENCE_ROW`` and one step (0) and seed (0).
 
-Outputs follow the paper (Pan et al., ICRA 2019): Table 1 (best average
-catastrophe reward per episode, higher is better) and the results index; the
-four claims the paper draws from them are checked in :mod:`rararl_jax.claims`.
-The grouping helpers (:func:`seed_values`, :func:`curve`) are shared with the
-figures.
+Outputs: Table 1 in the paper's form (Pan et al., ICRA 2019: best average
+catastrophe reward per episode over snapshots, higher is better;
+:func:`table1`) and in the powered form (final snapshot and the mean of the
+last three, each with a 95% bootstrap interval over seeds, and the share of
+episodes with a crash; :mod:`rararl_jax.power`); the four claims the paper
+draws from them are checked in :mod:`rararl_jax.claims`, and the results index
+is written by :mod:`rararl_jax.results`. The grouping helpers
+(:func:`seed_values`, :func:`curve`, :func:`window_values`) are shared with the
+figures, the powered table and the claims.
 """
 
 from __future__ import annotations
 
 import csv
-import datetime as _dt
 import json
 import math
 import os
-import platform
 from collections import defaultdict
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
 from rararl_jax.config import CONFIG_NAMES
 
 CONFIG_ORDER = CONFIG_NAMES  # display order: the paper's Table 1 rows
-CONDITION_ORDER = ("none", "random", "adversarial")
+REFERENCE_ROW = "scripted_driver"  # the scripted limit driver: a fixed victim of every attacker
+PAPER_CONDITIONS = ("none", "random", "adversarial")  # the paper's three test conditions
+# ... and the two fixed attackers of every driver: the scripted wall seeker and an
+# adversary trained against the scripted driver (the ``advscripted`` reference run).
+CONDITION_ORDER = PAPER_CONDITIONS + ("wall_seeker", "advscripted")
 CONDITION_LABELS = {
     "none": "No Perturb",
     "random": "Random Perturb",
     "adversarial": "Adv. Perturb",
+    "wall_seeker": "Wall seeker",
+    "advscripted": "Adv. vs scripted",
 }
+ROW_LABELS = {REFERENCE_ROW: "*scripted driver*"}
 METRICS = ("total_progress", "pure_progress", "catastrophe")
 METRIC_LABELS = {
     "total_progress": "Total progress / episode",
@@ -55,6 +67,15 @@ TABLE1_METRIC = (
     "training snapshots of the seed-mean catastrophe reward; ± is the std "
     "across seeds at that snapshot"
 )
+# Pan et al. (2019), Table 1 (TORCS): best average catastrophe reward per episode.
+PAPER_TABLE1 = {
+    "dqn": {"none": -0.80, "random": -3.0, "adversarial": -4.0},
+    "bsdqn": {"none": -0.90, "random": -1.1, "adversarial": -2.5},
+    "bsdqnrand": {"none": -0.10, "random": -1.0, "adversarial": -2.1},
+    "bsdqnrandriskaverse": {"none": -0.09, "random": -0.4, "adversarial": -2.0},
+    "bsdqnadv": {"none": -0.30, "random": -0.5, "adversarial": -1.0},
+    "bsdqnadvriskaverse": {"none": -0.08, "random": -0.1, "adversarial": -0.1},
+}
 CONFIG_COLORS = {
     "dqn": "tab:gray",
     "bsdqn": "tab:brown",
@@ -120,10 +141,22 @@ def load_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
 
 
 def ordered_configs(configs: Iterable[str]) -> list[str]:
-    """Known configs in CONFIG_ORDER, then any others alphabetically."""
+    """Known configs in CONFIG_ORDER, then any others alphabetically, the reference row last."""
     present = set(configs)
     known = [c for c in CONFIG_ORDER if c in present]
-    return known + sorted(present - set(CONFIG_ORDER))
+    ref = [REFERENCE_ROW] if REFERENCE_ROW in present else []
+    return known + sorted(present - set(CONFIG_ORDER) - {REFERENCE_ROW}) + ref
+
+
+def ordered_conditions(conditions: Iterable[str]) -> list[str]:
+    """Conditions in CONDITION_ORDER, then any others alphabetically."""
+    present = set(conditions)
+    return [c for c in CONDITION_ORDER if c in present] + sorted(present - set(CONDITION_ORDER))
+
+
+def row_label(config: str) -> str:
+    """How a table names a config's row (the reference row in italics)."""
+    return ROW_LABELS.get(config, config)
 
 
 def is_finite(x: Any) -> bool:
@@ -177,6 +210,24 @@ def curve(by_step: Mapping[int, Mapping[int, tuple[float, float]]]):
     return steps, np.array(mean), np.array(band), np.array(n)
 
 
+def window_values(rows: Iterable[Mapping[str, Any]], key: str, condition: str,
+                  window: int = 3) -> dict[str, dict[int, float]]:
+    """``[config][seed] ->`` the mean of ``rows[key]`` over that config's last ``window`` snapshot steps.
+
+    ``window=1`` is the final snapshot. A seed missing at some of those steps
+    is averaged over the ones it has.
+    """
+    out: dict[str, dict[int, float]] = {}
+    for cfg, by_step in seed_values(rows, key, condition).items():
+        last = sorted(by_step)[-window:]
+        per_seed: dict[int, list[float]] = defaultdict(list)
+        for st in last:
+            for seed, (m, _) in by_step[st].items():
+                per_seed[seed].append(m)
+        out[cfg] = {seed: float(np.mean(v)) for seed, v in sorted(per_seed.items())}
+    return out
+
+
 # --------------------------------------------------------------------------- Table 1
 
 
@@ -193,14 +244,11 @@ def table1(rows: Iterable[Mapping[str, Any]]) -> dict[str, dict[str, dict[str, A
 
     Returns:
       ``table[config][condition] = {"best": float, "std": float, "step": int,
-      "seeds": int}``, configs in CONFIG_ORDER first and conditions in
-      CONDITION_ORDER; pairs absent from ``rows`` are left out.
+      "seeds": int}``, configs in :func:`ordered_configs` order and conditions
+      in :func:`ordered_conditions` order; pairs absent from ``rows`` are left out.
     """
     rows = list(rows)
-    conditions = {r["condition"] for r in rows}
-    cond_order = [c for c in CONDITION_ORDER if c in conditions] + sorted(
-        conditions - set(CONDITION_ORDER)
-    )
+    cond_order = ordered_conditions(r["condition"] for r in rows)
     grouped = {cond: seed_values(rows, "catastrophe", cond) for cond in cond_order}
     table: dict[str, dict[str, dict[str, Any]]] = {}
     for cfg in ordered_configs(r["config"] for r in rows):
@@ -227,12 +275,19 @@ def _fmt_cell(entry: Mapping[str, Any] | None, bold: bool) -> str:
     return f"**{s}**" if bold else s
 
 
+def table_conditions(table: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The paper's three columns, then whichever others the table has."""
+    present = {c for by_cond in table.values() for c in by_cond}
+    return ordered_conditions(present | set(PAPER_CONDITIONS))
+
+
 def table1_markdown(table: Mapping[str, Mapping[str, Mapping[str, Any]]], caption: str = "") -> str:
     """Render a ``table1`` result as a markdown table like the paper's Table 1.
 
-    Rows are configs (CONFIG_ORDER first), columns No / Random / Adv. Perturb;
-    cells read ``best ± std`` to two decimals, missing cells ``—``. The highest
-    value of each column (compared as displayed) is bold.
+    Rows are configs (CONFIG_ORDER first, the reference row last), columns No
+    / Random / Adv. Perturb and any other condition the table has; cells read
+    ``best ± std`` to two decimals, missing cells ``—``. The highest value of
+    each column among the learned configs (compared as displayed) is bold.
 
     Args:
       table: output of ``table1``.
@@ -242,23 +297,24 @@ def table1_markdown(table: Mapping[str, Mapping[str, Mapping[str, Any]]], captio
       The markdown text, ending with a newline.
     """
     configs = ordered_configs(table)
+    conditions = table_conditions(table)
     best_per_col = {}
-    for cond in CONDITION_ORDER:
-        vals = [round(table[c][cond]["best"], 2) for c in configs if cond in table[c]]
+    for cond in conditions:
+        vals = [round(table[c][cond]["best"], 2) for c in configs if cond in table[c] and c != REFERENCE_ROW]
         if vals:
             best_per_col[cond] = max(vals)
     lines = []
     if caption:
         lines += [caption, ""]
-    lines.append("| Exp | " + " | ".join(CONDITION_LABELS[c] for c in CONDITION_ORDER) + " |")
-    lines.append("|---|" + "---:|" * len(CONDITION_ORDER))
+    lines.append("| Exp | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conditions) + " |")
+    lines.append("|---|" + "---:|" * len(conditions))
     for cfg in configs:
         cells = []
-        for cond in CONDITION_ORDER:
+        for cond in conditions:
             e = table[cfg].get(cond)
-            bold = e is not None and round(e["best"], 2) == best_per_col.get(cond)
+            bold = e is not None and cfg != REFERENCE_ROW and round(e["best"], 2) == best_per_col.get(cond)
             cells.append(_fmt_cell(e, bold))
-        lines.append(f"| {cfg} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row_label(cfg)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -302,81 +358,3 @@ def write_table1(
             for cond, e in by_cond.items():
                 w.writerow([cfg, cond, repr(e["best"]), repr(e["std"]), e["step"], e["seeds"]])
     return md_path, csv_path
-
-
-# --------------------------------------------------------------------------- index
-
-
-def _holds_word(h: bool | None) -> str:
-    return {True: "holds", False: "does not hold", None: "unknown"}[h]
-
-
-def _fmt_wall(v: Any) -> str:
-    if not is_finite(v):
-        return str(v)
-    s = float(v)
-    h, rem = divmod(s, 3600)
-    m, sec = divmod(rem, 60)
-    return f"{s:.0f} s ({int(h)}h {int(m):02d}m {sec:04.1f}s)"
-
-
-def write_index(
-    out_dir: str | os.PathLike,
-    *,
-    table: Mapping[str, Mapping[str, Mapping[str, Any]]],
-    claims: Sequence[Mapping[str, Any]],
-    figures: Mapping[str, str],
-    meta: Mapping[str, Any],
-) -> str:
-    """Write ``index.md``: Table 1, figures, claims and run metadata.
-
-    Args:
-      out_dir: folder of the report, created if needed; figure links are made
-        relative to it.
-      table: output of ``table1``.
-      claims: output of :func:`rararl_jax.claims.summarize_claims`.
-      figures: caption -> PNG path (absolute, or relative to the cwd).
-      meta: run metadata. Known keys: ``date`` (default: now, UTC), ``machine``
-        (default: this host), ``wall_time_s`` (seconds) or ``wall_time``,
-        ``scale``, ``seeds``, ``notes`` (str or list of str); any other keys
-        are listed as they are.
-
-    Returns:
-      The path of ``index.md``.
-    """
-    out_dir = os.fspath(out_dir)
-    os.makedirs(out_dir, exist_ok=True)
-    meta = dict(meta)
-    date = meta.pop("date", None) or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    machine = meta.pop("machine", None) or f"{platform.node()} ({platform.platform()}, {os.cpu_count()} CPUs)"
-    wall = meta.pop("wall_time_s", None)
-    wall = _fmt_wall(wall) if wall is not None else meta.pop("wall_time", "unknown")
-    meta.pop("wall_time", None)
-    scale = meta.pop("scale", "unknown")
-    seeds = meta.pop("seeds", "unknown")
-    notes = meta.pop("notes", None)
-
-    lines = ["# RARARL reproduction report", ""]
-    lines += ["## Table 1", "", table1_markdown(table, _table1_caption(scale, seeds))]
-    lines += ["## Claims", ""]
-    for c in claims:
-        lines.append(f"- **{_holds_word(c['holds'])}** — {c['claim']}  ")
-        lines.append(f"  Evidence: {c['evidence']}")
-    lines.append("")
-    lines += ["## Figures", ""]
-    for caption, p in figures.items():
-        rel = os.path.relpath(os.path.abspath(p), os.path.abspath(out_dir)).replace(os.sep, "/")
-        lines += [f"### {caption}", "", f"![{caption}]({rel})", ""]
-    lines += ["## Metadata", "",
-              f"- date: {date}", f"- machine: {machine}", f"- wall time: {wall}",
-              f"- scale: {scale}", f"- seeds: {seeds}"]
-    for k, v in meta.items():
-        lines.append(f"- {k}: {v}")
-    if notes:
-        lines.append("- notes:")
-        for n in [notes] if isinstance(notes, str) else notes:
-            lines.append(f"  - {n}")
-    path = os.path.join(out_dir, "index.md")
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
-    return path

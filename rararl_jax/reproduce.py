@@ -1,24 +1,38 @@
-"""The paper's pipeline in one command: train six configs, evaluate, write Table 1 and figures.
+"""The paper's pipeline in one command: train the six configs, evaluate them with power, write the report.
 
-``python -m rararl_jax.reproduce --scale {smoke,cpu,paper} [--seeds S] [--out DIR]``
+``python -m rararl_jax.reproduce --scale S [--seeds N] [--out DIR] [--stress-every K]``
 (the CLI is :func:`rararl_jax.cli.reproduce_main`)
 
 1. trains ``dqn, bsdqn, bsdqnrand, bsdqnrandriskaverse, bsdqnadv,
-   bsdqnadvriskaverse`` (seeds vmapped) into ``OUT/runs/NAME`` (a run that is
-   already complete is reused, one with a checkpoint resumed: see
-   :meth:`rararl_jax.rundir.RunDir.is_complete`);
-2. evaluates every policy snapshot of every config under no, random and
-   adversarial perturbation, the adversary being the final trained adversary
-   of ``bsdqnadvriskaverse`` (seed 0), as the paper does;
-3. writes ``table1.md``, ``table1.csv``, ``curves_{none,random,adversarial}.png``,
-   ``td_credit.png``, ``filmstrip.png``, ``curves.jsonl`` and an ``index.md``
-   that shows them and says claim by claim whether the paper's findings hold.
+   bsdqnadvriskaverse`` and the reference ``advscripted`` (the scripted
+   driver as protagonist, a learned adversary) into ``OUT/runs/NAME``, seeds
+   vmapped. A run counts as done only when its final checkpoint and snapshot
+   are complete (:meth:`rararl_jax.rundir.RunDir.is_complete`): a done run is
+   reused, a partial one resumed from its last checkpoint;
+2. evaluates every snapshot of every config, and the scripted limit driver
+   as a fixed victim, on the same fixed episodes (:func:`rararl_jax.evaluate.start_keys`)
+   under: no perturbation, random perturbation, the final trained adversary of
+   ``bsdqnadvriskaverse`` (seed 0, the paper's ``adversarial``), and the two
+   fixed attackers of every driver, the scripted ``wall_seeker`` and the final
+   adversary of ``advscripted`` (seed 0). Each snapshot's rows are kept in
+   ``OUT/eval/PASS/CONFIG/STEP.json``, so a killed evaluation resumes at the
+   snapshot it was on;
+3. writes ``table1.md`` / ``.csv`` (the paper's form: best over snapshots),
+   ``table_powered.md`` / ``.csv`` (final snapshot and last-three mean with 95%
+   bootstrap intervals over seeds, crash shares, the paper's statistic beside
+   them), ``curves_CONDITION.png``, ``td_credit.png``, ``filmstrip.png``,
+   ``curves.jsonl``, ``results.json``, ``meta.json`` and an ``index.md`` with
+   the claims (:mod:`rararl_jax.claims`), wall time, machine and commit.
 
-Optional extra passes over the same trained models, each into its own
-sub-folder with the same files: ``--stress-every K`` (the trained adversary
-acting after every K protagonist actions instead of 10: ``OUT/stress-K/``) and
-``--wall-seeker`` (the scripted wall seeker as the adversary, after every 10:
-``OUT/wall-seeker/``).
+``meta.json`` records ``seeds``, ``total_steps``, ``xi``, ``episodes``,
+``max_steps`` and ``wall_time_s``: the seconds spent on this output folder
+over every invocation, training included (``OUT/wall.json`` keeps the
+running sums, so a killed and resumed reproduction still reports its whole cost).
+
+Until the ``advscripted`` configuration exists, the adversary of ``bsdqnadv``
+stands in for it; the tables and ``meta.json`` say so. ``--stress-every K``
+adds a pass with one perturbation after every K protagonist actions instead
+of 10, into ``OUT/stress-K/``.
 """
 
 from __future__ import annotations
@@ -27,6 +41,8 @@ import datetime as dt
 import json
 import os
 import platform
+import shutil
+import subprocess
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -36,34 +52,150 @@ import numpy as np
 
 from rararl_jax import build
 from rararl_jax import evaluate as ev
-from rararl_jax import figures, report
-from rararl_jax.claims import summarize_claims
+from rararl_jax import figures, power, report, results
 from rararl_jax._xla import enable_compilation_cache
-from rararl_jax.config import CONFIG_NAMES, load_config
-from rararl_jax.rundir import RunDir
+from rararl_jax.claims import summarize_claims
+from rararl_jax.config import CONFIG_NAMES, ConfigError, load_config
+from rararl_jax.rundir import RunDir, RunError
 from rararl_jax.runner import run
 
-ADV_SOURCE = "bsdqnadvriskaverse"
-ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")
+ADV_SOURCE = "bsdqnadvriskaverse"  # whose final adversary is the paper's ``adversarial`` condition
+ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")  # their TD credit is plotted
+REFERENCE_ATTACKER = "advscripted"  # the reference run: scripted protagonist, learned adversary
+STAND_IN = "bsdqnadv"  # whose adversary stands in for advscripted's until that config exists
+
+
+class WallClock:
+    """Seconds spent on one output folder per phase, summed over invocations (kept in a JSON file).
+
+    ``phase(name)`` starts a phase (ending the previous one); ``tick()`` writes
+    the running sums, so a kill loses at most the time since the last tick.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.spent: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
+        self._phase: str | None = None
+        self._since = self._base = 0.0
+
+    def phase(self, name: str) -> None:
+        self.tick()
+        self._phase, self._since, self._base = name, time.perf_counter(), self.spent.get(name, 0.0)
+
+    def tick(self) -> None:
+        if self._phase is None:
+            return
+        self.spent[self._phase] = self._base + time.perf_counter() - self._since
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        tmp.write_text(json.dumps(self.spent, indent=1))
+        os.replace(tmp, self.path)
+
+    def total(self) -> float:
+        self.tick()
+        return sum(self.spent.values())
+
+    def training(self) -> dict[str, float]:
+        return {k.split("/", 1)[1]: v for k, v in self.spent.items() if k.startswith("train/")}
+
+
+def reference_available(scale: str, overrides: Sequence[str] = ()) -> bool:
+    """Whether the ``advscripted`` configuration exists (else its adversary is stood in for)."""
+    try:
+        load_config(REFERENCE_ATTACKER, scale, overrides)
+    except ConfigError:
+        return False
+    return True
 
 
 def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
-              configs: Sequence[str] = CONFIG_NAMES, log: Callable[[str], None] = print) -> dict:
-    """Train every config (skipping complete runs, resuming partial ones); wall seconds per config."""
-    walls = {}
+              configs: Sequence[str] = CONFIG_NAMES, log: Callable[[str], None] = print,
+              clock: WallClock | None = None) -> bool:
+    """Train every config into ``out/runs/NAME``: complete runs reused, partial ones resumed.
+
+    Returns:
+      False when a run was interrupted (Ctrl-C: it saved a checkpoint and the
+      reproduction stops there), else True.
+    """
     for name in configs:
         run_dir = RunDir(out / "runs" / name)
+        wanted = load_config(name, scale, overrides)
+        if run_dir.is_run():
+            _check_same(run_dir, wanted, seeds)
         if run_dir.is_complete():
             log(f"[{name}] already trained in {run_dir.path}")
             continue
-        t = time.perf_counter()
         partial = run_dir.has_checkpoints()
-        config = None if partial else load_config(name, scale, overrides)
-        result = run(config, run_dir.path, num_seeds=seeds, resume=partial, log=log)
-        if not result.interrupted:
-            figures.plot_run(run_dir.path)
-        walls[name] = time.perf_counter() - t
-    return walls
+        if run_dir.path.exists() and not partial:  # killed before its first checkpoint: nothing to resume
+            log(f"[{name}] {run_dir.path} has no complete checkpoint; training it from the start")
+            shutil.rmtree(run_dir.path)
+        config = None if partial else wanted
+        if clock is not None:
+            clock.phase(f"train/{name}")
+
+        def log_tick(line: str) -> None:
+            log(line)
+            if clock is not None:
+                clock.tick()
+
+        result = run(config, run_dir.path, num_seeds=seeds, resume=partial, log=log_tick)
+        if result.interrupted:
+            return False
+        figures.plot_run(run_dir.path)
+    return True
+
+
+def _check_same(run_dir: RunDir, config: Any, seeds: int) -> None:
+    """RunError unless the run in ``run_dir`` was started with ``config`` and ``seeds`` (no mixed reproduction)."""
+    saved, num = run_dir.config(), int(run_dir.info().get("num_seeds", len(run_dir.seeds())))
+    if saved != config or num != seeds:
+        raise RunError(f"{run_dir.path} holds a {saved.name} run at scale {saved.scale} with {num} seed(s), "
+                       f"not the {seeds} seed(s) of this reproduction's config (scale {config.scale}); "
+                       "use another --out or remove that run")
+
+
+def attackers(runs: Path, available: bool) -> tuple[dict[str, Any], dict[str, str], list[str]]:
+    """The conditions' perturbers, what each is (for the tables), and notes (a stand-in, if any).
+
+    Returns:
+      ``({condition: perturber}`` for ``adversarial``, ``wall_seeker`` and
+      ``advscripted``, ``{condition: description}`` for all five, notes).
+    """
+    adversarial = ev.final_adversary(runs / ADV_SOURCE)
+    notes = []
+    if available:
+        reference = ev.final_adversary(runs / REFERENCE_ATTACKER)
+        ref_text = ("one action of the final adversary of `advscripted`, trained against the scripted "
+                    "driver (seed 0), after every 10")
+    else:
+        reference = ev.final_adversary(runs / STAND_IN)
+        ref_text = (f"STAND-IN for `advscripted` (that configuration does not exist yet): one action of the "
+                    f"final adversary of `{STAND_IN}` (seed 0) after every 10; it was trained against a "
+                    "learning protagonist, not the scripted driver")
+        notes.append(ref_text)
+    described = {
+        "none": "no perturbation",
+        "random": "one uniformly random action after every 10 protagonist actions",
+        "adversarial": f"one action of the final trained adversary of `{ADV_SOURCE}` (seed 0) after every 10",
+        "wall_seeker": "one action of the scripted wall seeker (full steer toward the nearer wall) after every 10",
+        "advscripted": ref_text,
+    }
+    return ({"adversarial": adversarial, "wall_seeker": "wall_seeker", "advscripted": reference},
+            described, notes)
+
+
+def evaluate_all(runs: Path, perturbers: dict[str, Any], cache: Path, *, perturb_every: int | None = None,
+                 log: Callable[[str], None] = print) -> list[dict]:
+    """Curve rows of every snapshot of the six configs and of the scripted reference, cached per snapshot."""
+    rows = []
+    extra = {k: v for k, v in perturbers.items() if k != "adversarial"}
+    for name in CONFIG_NAMES:
+        rows += ev.evaluate_run(runs / name, perturbers["adversarial"], attackers=extra,
+                                perturb_every=perturb_every, cache=cache / name, log=log,
+                                td_conditions=("adversarial",) if name in ADV_CONFIGS else ())
+    config = RunDir(runs / CONFIG_NAMES[0]).config()
+    rows += ev.evaluate_reference(config, perturbers["adversarial"], attackers=extra, perturb_every=perturb_every,
+                                  cache=cache / f"{ev.REFERENCE_DRIVER}.json", log=log)
+    return rows
 
 
 def filmstrip(protagonist_run: Path, adversary: Any, path: Path,
@@ -92,80 +224,106 @@ def filmstrip(protagonist_run: Path, adversary: Any, path: Path,
                                         panel_titles=(titles[0], titles[1]))
 
 
-def write_report(out: Path, rows: list[dict], *, scale: str, seeds: int, xi: int,
-                 runs: Path, adversary: Any, meta: dict, note: str = "",
-                 perturb_every: int | None = None) -> Path:
-    """Table 1, figures, claims and index.md for evaluated curve rows, into ``out``."""
+def write_report(out: Path, rows: list[dict], *, xi: int, runs: Path, adversary: Any, meta: dict,
+                 descriptions: dict[str, str], perturb_every: int | None = None) -> Path:
+    """Both Table 1 forms, figures, claims, results.json, meta.json and index.md for curve rows, into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     report.save_rows(rows, out / "curves.jsonl")
-    report.write_table1(rows, out, scale=scale, seeds=seeds,
-                        note=f"adversary: {ev.describe_adversary(adversary, ADV_SOURCE)}. {note}".strip())
-    figs = {}
-    for path in figures.plot_all_curves(rows, out, xi=xi):
-        figs[Path(path).stem] = str(path)
-    if not ev.is_scripted(adversary):  # a scripted adversary has no value function: no TD_A / TD_P
-        td_rows = [r for r in rows if r["config"] in ADV_CONFIGS]
-        td = figures.plot_td_credit(td_rows, out / "td_credit.png", xi=xi)
-        if td:
-            figs["td_credit"] = str(td)
-    figs["filmstrip"] = filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png",
-                                  perturb_every=perturb_every)
-    table = report.table1(rows)
-    claims = summarize_claims(table)
+    learned = [r for r in rows if r["config"] != ev.REFERENCE_DRIVER]
+    report.write_table1(rows, out, scale=meta["scale"], seeds=meta["seeds"],
+                        note=f"adversary: {ev.describe_adversary(adversary, ADV_SOURCE)}.")
+    power.write_powered_table(rows, out, descriptions=descriptions)
+    figs = {Path(p).stem: str(p) for p in figures.plot_all_curves(learned, out, xi=xi)}
+    td = figures.plot_td_credit([r for r in rows if r["config"] in ADV_CONFIGS], out / "td_credit.png",
+                                xi=xi, condition="adversarial")
+    if td:
+        figs["td_credit"] = str(td)
+    figs["filmstrip"] = filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png", perturb_every=perturb_every)
+    claims = summarize_claims(learned)
+    powered = power.powered_table(rows)
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
-    return Path(report.write_index(out, table=table, claims=claims, figures=figs, meta=meta))
+    results.write_results_json(out, powered=powered, claims=claims, meta=meta, descriptions=descriptions)
+    return Path(results.write_index(out, table=report.table1(rows), claims=claims, figures=figs, meta=meta,
+                                    powered=powered, descriptions=descriptions))
+
+
+def commit() -> str:
+    """The package checkout's git commit (12 hex digits, ``+dirty`` with uncommitted changes), or "unknown"."""
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "-C", str(here), "rev-parse", "--short=12", "HEAD"], check=True,
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                               check=True, capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
+def machine() -> str:
+    return (f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
+            f"on {jax.devices()[0].platform}")
 
 
 def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),
-              stress_every: int | None = None, wall_seeker: bool = False,
-              log: Callable[[str], None] = print) -> Path:
-    """Run the whole pipeline; returns the path of ``index.md``.
+              stress_every: int | None = None, log: Callable[[str], None] = print) -> Path | None:
+    """Run (or resume) the whole pipeline; returns the path of ``index.md`` (None if training was interrupted).
 
     With ``stress_every`` the same trained models are also evaluated with one
     perturbation after every ``stress_every`` protagonist actions (a denser
-    attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``; with
-    ``wall_seeker`` also with the scripted wall seeker as the adversary (after
-    every 10 actions) into ``OUT/wall-seeker/``.
+    attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     enable_compilation_cache()  # evaluation programs are cached too
-    t0 = time.perf_counter()
-    walls = train_all(scale, seeds, out, overrides, log=log)
-    train_s = time.perf_counter() - t0
+    clock = WallClock(out / "wall.json")
+    clock.phase("setup")
+    available = reference_available(scale, overrides)
+    configs = CONFIG_NAMES + ((REFERENCE_ATTACKER,) if available else ())
+    if not train_all(scale, seeds, out, overrides, configs, log=log, clock=clock):
+        clock.tick()
+        return None
 
     runs = out / "runs"
-    adversary = ev.final_adversary(runs / ADV_SOURCE)
-    xi = load_config(ADV_SOURCE, scale, overrides).schedule.xi
-    machine = (f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
-               f"on {jax.devices()[0].platform}")
-    passes = [(out, None, adversary, "")]
+    perturbers, descriptions, notes = attackers(runs, available)
+    source = RunDir(runs / ADV_SOURCE)
+    config = source.config()
+    passes = [(out, None, "main", "")]
     if stress_every:
-        passes.append((out / f"stress-{stress_every}", stress_every, adversary,
+        passes.append((out / f"stress-{stress_every}", stress_every, f"stress-{stress_every}",
                        f"STRESS TEST: one perturbation after every {stress_every} protagonist "
                        "actions (the paper uses 10)."))
-    if wall_seeker:
-        passes.append((out / "wall-seeker", None, "wall_seeker",
-                       "SCRIPTED ADVERSARY: the wall seeker (full steer toward the nearer wall) "
-                       "instead of the trained adversary, after every 10 protagonist actions."))
     index = None
-    for folder, every, attacker, note in passes:
-        t_eval = time.perf_counter()
-        rows = []
-        for name in CONFIG_NAMES:
-            rows += ev.evaluate_run(runs / name, attacker, perturb_every=every, log=log)
+    for folder, every, name, note in passes:
+        def log_tick(line: str) -> None:
+            log(line)
+            clock.tick()
+
+        clock.phase(f"evaluate/{name}")
+        rows = evaluate_all(runs, perturbers, out / "eval" / name, perturb_every=every, log=log_tick)
+        clock.phase("report")
+        desc = descriptions if every is None else {k: v.replace("after every 10", f"after every {every}")
+                                                    for k, v in descriptions.items()}
         meta = {
             "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "machine": machine,
-            "wall_time_s": round(time.perf_counter() - t0, 1),
+            "machine": machine(),
+            "commit": commit(),
             "scale": scale,
-            "seeds": seeds,
-            "notes": (f"{note} " if note else "") + f"training wall time {train_s:.0f}s"
-                     + (": " + ", ".join(f"{k} {v:.0f}s" for k, v in walls.items()) if walls else
-                        " (runs reused)") + f"; evaluation {time.perf_counter() - t_eval:.0f}s",
+            "seeds": len(source.seeds(config)),
+            "total_steps": config.train.total_steps,
+            "xi": config.schedule.xi,
+            "episodes": rows[0]["episodes"],
+            "max_steps": config.eval.max_steps,
+            "perturb_every": every or config.eval.perturb_every,
+            "wall_time_s": round(clock.total(), 1),
+            "train_wall_s": {k: round(v, 1) for k, v in clock.training().items()},
+            "eval_wall_s": round(clock.spent.get(f"evaluate/{name}", 0.0), 1),
+            "reference_attacker": REFERENCE_ATTACKER if available else f"stand-in: {STAND_IN}",
+            "notes": [n for n in [note] + notes if n],
         }
-        path = write_report(folder, rows, scale=scale, seeds=seeds, xi=xi, runs=runs,
-                            adversary=attacker, meta=meta, note=note, perturb_every=every)
+        path = write_report(folder, rows, xi=config.schedule.xi, runs=runs, adversary=perturbers["adversarial"],
+                            meta=meta, descriptions=desc, perturb_every=every)
+        clock.tick()
         log(f"wrote {path}")
         index = index or path
     return index

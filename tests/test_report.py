@@ -1,8 +1,7 @@
-"""Tests for rararl_jax.report: Table 1 numbers, files, figures and claims."""
+"""Tests for rararl_jax.report and rararl_jax.figures: Table 1 numbers, files and figures."""
 
 from __future__ import annotations
 
-import copy
 import csv
 import os
 import re
@@ -12,19 +11,11 @@ import pytest
 from PIL import Image
 
 from rararl_jax import figures, report
-from rararl_jax.claims import summarize_claims
 
 STEPS = (1000, 2000, 3000)
 SEEDS = (0, 1)
 # Paper Table 1 values as the true best seed means.
-BASE = {
-    "dqn": {"none": -0.80, "random": -3.0, "adversarial": -4.0},
-    "bsdqn": {"none": -0.90, "random": -1.1, "adversarial": -2.5},
-    "bsdqnrand": {"none": -0.10, "random": -1.0, "adversarial": -2.1},
-    "bsdqnrandriskaverse": {"none": -0.09, "random": -0.4, "adversarial": -2.0},
-    "bsdqnadv": {"none": -0.30, "random": -0.5, "adversarial": -1.0},
-    "bsdqnadvriskaverse": {"none": -0.08, "random": -0.1, "adversarial": -0.1},
-}
+BASE = report.PAPER_TABLE1
 # Seed offsets: mean 0, std across seeds (ddof=0) 0.2.
 SEED_OFF = {0: 0.2, 1: -0.2}
 # Step at which each config peaks; other steps are 0.5 and 1.0 lower.
@@ -41,7 +32,7 @@ def make_rows(configs=report.CONFIG_ORDER, with_td=False):
     for cfg in configs:
         for seed in SEEDS:
             for step in STEPS:
-                for cond in report.CONDITION_ORDER:
+                for cond in report.PAPER_CONDITIONS:
                     r = {
                         "config": cfg, "seed": seed, "step": step, "condition": cond,
                         "total_progress": step / 1000 + seed, "pure_progress": step / 2000,
@@ -98,7 +89,7 @@ def test_table1_hand_computed():
     assert t["bsdqn"]["adversarial"]["best"] == pytest.approx(-2.5)
     assert t["bsdqnrand"]["none"]["step"] == 3000
     for cfg in report.CONFIG_ORDER:
-        for cond in report.CONDITION_ORDER:
+        for cond in report.PAPER_CONDITIONS:
             assert t[cfg][cond]["best"] == pytest.approx(BASE[cfg][cond])
             assert t[cfg][cond]["std"] == pytest.approx(0.2)
             assert t[cfg][cond]["step"] == PEAK[cfg]
@@ -126,7 +117,7 @@ def test_table1_missing_configs_and_conditions_omitted():
     t = report.table1(rows)
     assert set(t) == {"dqn", "bsdqnadv"}
     assert set(t["bsdqnadv"]) == {"none", "adversarial"}
-    assert set(t["dqn"]) == set(report.CONDITION_ORDER)
+    assert set(t["dqn"]) == set(report.PAPER_CONDITIONS)
 
 
 def test_write_table1(tmp_path):
@@ -225,87 +216,18 @@ def test_filmstrip(tmp_path):
         figures.save_filmstrip_figure(top, bot, tmp_path / "bad.png", panel_titles=["a", "b", "c"])
 
 
-# --------------------------------------------------------------------------- claims
-
-
-def _holds(table):
-    return [c["holds"] for c in summarize_claims(table)]
-
-
-def test_claims_hold_on_paper_table():
-    claims = summarize_claims(fake_table(BASE))
-    assert [c["holds"] for c in claims] == [True, True, True, True]
-    assert all(set(c) == {"claim", "holds", "evidence"} for c in claims)
-    # (a): advRA has adv == random, so 5/6.
-    assert "5/6" in claims[0]["evidence"] and "-4.00" in claims[0]["evidence"]
-    assert "8/8" in claims[1]["evidence"]
-    assert "4/4" in claims[2]["evidence"]
-    assert "-0.10" in claims[3]["evidence"]
-
-
-def test_claims_fail():
-    v = copy.deepcopy(BASE)
-    for c in v:
-        v[c]["adversarial"] = v[c]["random"] + 1.0
-    assert _holds(fake_table(v))[0] is False
-
-    v = copy.deepcopy(BASE)
-    v["bsdqn"]["random"] = v["bsdqn"]["adversarial"] = 0.0
-    assert _holds(fake_table(v))[1] is False
-
-    v = copy.deepcopy(BASE)
-    v["bsdqnrandriskaverse"]["random"] = -5.0
-    v["bsdqnadvriskaverse"]["adversarial"] = -5.0
-    assert _holds(fake_table(v))[2] is False  # 2/4 is not a majority
-    assert _holds(fake_table(v))[3] is False
-
-    v = copy.deepcopy(BASE)
-    v["dqn"]["adversarial"] = 0.0
-    h = _holds(fake_table(v))
-    assert h[3] is False and h[0] is True
-
-
-def test_claim_d_does_not_hold_on_a_tie():
-    v = {c: {cond: 0.0 for cond in BASE[c]} for c in BASE}
-    claims = summarize_claims(fake_table(v))
-    assert [c["holds"] for c in claims] == [False, False, False, False]
-    assert "a tie, not a win" in claims[3]["evidence"]
-
-
-def test_claims_unknown_when_configs_missing():
-    assert _holds({}) == [None, None, None, None]
-    t = fake_table({c: BASE[c] for c in ("dqn", "bsdqnrand", "bsdqnadv")})
-    h = _holds(t)
-    assert h[0] is True and h[1] is None and h[2] is None and h[3] is None
-    t = fake_table({c: BASE[c] for c in ("bsdqn", "bsdqnadv", "bsdqnadvriskaverse")})
-    claims = summarize_claims(t)
-    assert claims[1]["holds"] is True and "missing" in claims[1]["evidence"]
-    assert claims[2]["holds"] is True and claims[3]["holds"] is True
-
-
-# --------------------------------------------------------------------------- index
-
-
-def test_write_index(tmp_path):
-    rows = make_rows(with_td=True)
-    out = tmp_path / "report"
-    paths = figures.plot_all_curves(rows, out / "figs", xi=1500)
-    td = figures.plot_td_credit(rows, out / "figs" / "td.png")
-    table = report.table1(rows)
-    claims = summarize_claims(table)
-    figs = {f"curves {i}": p for i, p in enumerate(paths)}
-    figs["td"] = td
-    idx = report.write_index(out, table=table, claims=claims, figures=figs,
-                             meta={"scale": "smoke", "seeds": 2, "wall_time_s": 3725.0,
-                                   "notes": ["fake data"], "jax": "0.0"})
-    text = open(idx, encoding="utf-8").read()
-    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
-    assert len(links) == 4
-    for link in links:
-        assert not os.path.isabs(link)
-        assert (out / link).is_file()
-    assert "**-0.10 ± 0.20**" in text
-    assert text.count("**holds**") == 4
-    for word in ("date:", "machine:", "wall time: 3725 s", "scale: smoke", "seeds: 2",
-                 "fake data", "jax: 0.0"):
-        assert word in text
+def test_table1_with_the_fixed_references():
+    rows = make_rows(configs=("dqn", "bsdqn"))
+    rows += [dict(r, condition="wall_seeker", catastrophe=r["catastrophe"] - 1.0)
+             for r in rows if r["condition"] == "adversarial"]
+    rows += [{"config": report.REFERENCE_ROW, "seed": 0, "step": 0, "condition": c, "catastrophe": 5.0}
+             for c in ("none", "random", "adversarial", "wall_seeker")]
+    t = report.table1(rows)
+    assert list(t) == ["dqn", "bsdqn", report.REFERENCE_ROW]
+    assert list(t["dqn"]) == ["none", "random", "adversarial", "wall_seeker"]
+    md = report.table1_markdown(t)
+    assert "| Exp | No Perturb | Random Perturb | Adv. Perturb | Wall seeker |" in md
+    assert "Adv. vs scripted" not in md  # only the columns the rows have, beyond the paper's three
+    # The reference is shown, never bold: the best learned config is.
+    assert "| *scripted driver* | 5.00 ± 0.00 | 5.00 ± 0.00 | 5.00 ± 0.00 | 5.00 ± 0.00 |" in md
+    assert "| bsdqn | -0.90 ± 0.20 | **-1.10 ± 0.20** | **-2.50 ± 0.20** | **-3.50 ± 0.20** |" in md

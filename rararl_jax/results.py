@@ -1,0 +1,229 @@
+"""The results folder's pages: ``index.md``, ``results.json``, and the README's Results section.
+
+``reproduce`` writes a results folder (``docs/results/`` when committed):
+Table 1 in the paper's form and the powered form, figures, ``curves.jsonl``,
+``meta.json`` and, from this module, ``index.md`` (everything on one page:
+claims, tables, figures, metadata) and ``results.json`` (the powered table and
+the claims, machine-readable). :func:`readme_section` turns a results folder
+back into the README's Results section and :func:`update_readme` puts it
+there, so the README quotes the committed numbers without hand-copying::
+
+    python -m rararl_jax.results docs/results --readme README.md
+
+(the CLI is :func:`rararl_jax.cli.results_main`).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import re
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from rararl_jax import power, report, stats
+
+README_MARK = ("<!-- Generated from docs/results/ by `python -m rararl_jax.results docs/results "
+               "--readme README.md`; edit the generator, not this section. -->")
+
+
+def _holds_word(c: Mapping[str, Any]) -> str:
+    return c.get("verdict") or {True: "holds", False: "does not hold", None: "inconclusive"}[c["holds"]]
+
+
+def _fmt_wall(v: Any) -> str:
+    if not report.is_finite(v):
+        return str(v)
+    s = float(v)
+    h, rem = divmod(s, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{s:.0f} s ({int(h)}h {int(m):02d}m {sec:04.1f}s)"
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, tuple) and hasattr(x, "_asdict"):  # an Interval
+        return {k: _jsonable(v) for k, v in x._asdict().items()}
+    if isinstance(x, Mapping):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return report._json_default(x) if hasattr(x, "dtype") else x
+
+
+def write_results_json(out_dir: str | os.PathLike, *, powered: Mapping, claims: Sequence[Mapping],
+                       meta: Mapping[str, Any], descriptions: Mapping[str, str] | None = None) -> str:
+    """Write ``results.json``: ``{"meta", "conditions", "powered" (csv rows), "claims"}``."""
+    path = os.path.join(os.fspath(out_dir), "results.json")
+    data = {"meta": dict(meta), "conditions": dict(descriptions or {}),
+            "powered": power.powered_csv_rows(powered), "claims": _jsonable(list(claims))}
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=1, default=report._json_default)
+    return path
+
+
+def _run_line(meta: Mapping[str, Any]) -> str:
+    """One sentence: what was run, on what, in how long."""
+    parts = [f"scale `{meta.get('scale', '?')}`", f"{meta.get('seeds', '?')} seeds"]
+    if "total_steps" in meta:
+        parts.append(f"{meta['total_steps']:,} env steps per run (xi = {meta.get('xi', 0):,})")
+    if "episodes" in meta:
+        parts.append(f"evaluated on {meta['episodes']} fixed episodes of {meta.get('max_steps', '?')} steps "
+                     "per snapshot and condition")
+    return "; ".join(parts)
+
+
+def write_index(
+    out_dir: str | os.PathLike,
+    *,
+    table: Mapping[str, Mapping[str, Mapping[str, Any]]],
+    claims: Sequence[Mapping[str, Any]],
+    figures: Mapping[str, str],
+    meta: Mapping[str, Any],
+    powered: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
+    descriptions: Mapping[str, str] | None = None,
+) -> str:
+    """Write ``index.md``: claims, the powered table, Table 1, figures and run metadata.
+
+    Args:
+      out_dir: folder of the report, created if needed; figure links are made
+        relative to it.
+      table: output of :func:`rararl_jax.report.table1` (the paper's form).
+      claims: output of :func:`rararl_jax.claims.summarize_claims`.
+      figures: caption -> PNG path (absolute, or relative to the cwd).
+      meta: run metadata. Known keys: ``date`` (default: now, UTC), ``machine``
+        (default: this host), ``wall_time_s`` (seconds) or ``wall_time``,
+        ``scale``, ``seeds``, ``notes`` (str or list of str); any other keys
+        are listed as they are.
+      powered: output of :func:`rararl_jax.power.powered_table`, or None.
+      descriptions: condition -> what its perturber is.
+
+    Returns:
+      The path of ``index.md``.
+    """
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    meta = dict(meta)
+    date = meta.pop("date", None) or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    machine = meta.pop("machine", None) or f"{platform.node()} ({platform.platform()}, {os.cpu_count()} CPUs)"
+    wall = meta.pop("wall_time_s", None)
+    wall = _fmt_wall(wall) if wall is not None else meta.pop("wall_time", "unknown")
+    meta.pop("wall_time", None)
+    scale = meta.get("scale", "unknown")
+    seeds = meta.get("seeds", "unknown")
+    notes = meta.pop("notes", None)
+
+    lines = ["# RARARL reproduction report", "", _run_line({"scale": scale, "seeds": seeds, **meta}) + ".", ""]
+    lines += ["## Claims", ""]
+    if claims and "verdict" in claims[0]:
+        lines += [f"Each seed's catastrophe reward averaged over its last {power.WINDOW} snapshots; "
+                  "differences paired over seeds with 95% bootstrap intervals; **holds** when the whole "
+                  "interval is above 0, **does not hold** when none of it is, else **inconclusive** "
+                  "(rules: `rararl_jax/claims.py`).", ""]
+    for c in claims:
+        lines.append(f"- **{_holds_word(c)}** — {c['claim']}  ")
+        lines.append(f"  Evidence: {c['evidence']}")
+    lines.append("")
+    if powered:
+        lines += [f"## Table 1, powered: mean of the last {power.WINDOW} snapshots", "",
+                  "Seed mean [95% bootstrap interval over seeds] · share of episodes with a crash. "
+                  "Final snapshots and the paper's statistic beside them: below and in "
+                  "[table_powered.md](table_powered.md).", "",
+                  power.powered_overview_markdown(powered), "",
+                  "## Table 1, powered, by test condition", "",
+                  power.powered_markdown(powered, descriptions=descriptions)]
+    lines += ["## Table 1 in the paper's form (best over snapshots)", "",
+              report.table1_markdown(table, report._table1_caption(scale, seeds))]
+    if descriptions:
+        lines += ["Test conditions:", ""] + [f"- {report.CONDITION_LABELS.get(c, c)}: {d}"
+                                             for c, d in descriptions.items()] + [""]
+    lines += ["## Figures", ""]
+    for caption, p in figures.items():
+        rel = os.path.relpath(os.path.abspath(p), os.path.abspath(out_dir)).replace(os.sep, "/")
+        lines += [f"### {caption}", "", f"![{caption}]({rel})", ""]
+    lines += ["## Metadata", "", f"- date: {date}", f"- machine: {machine}", f"- wall time: {wall}"]
+    for k, v in meta.items():
+        lines.append(f"- {k}: {v}")
+    if notes:
+        lines.append("- notes:")
+        for n in [notes] if isinstance(notes, str) else notes:
+            lines.append(f"  - {n}")
+    path = os.path.join(out_dir, "index.md")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("\n".join(lines) + "\n")
+    return path
+
+
+def _short_claim(c: Mapping[str, Any]) -> str:
+    d = c.get("difference")
+    if d:
+        rng = f" [{d['lo']:+.2f}, {d['hi']:+.2f}]" if d["n"] >= 2 else ""
+        return f"mean difference {d['mean']:+.2f}{rng} over {d['n']} seeds"
+    comps = c.get("comparisons") or []
+    held = sum(x["verdict"] == "holds" for x in comps)
+    return f"{held}/{len(comps)} comparisons hold" if comps else c.get("evidence", "")
+
+
+def readme_section(results_dir: str | os.PathLike, link: str = "docs/results") -> str:
+    """The README's Results section (without its heading) from a results folder's ``results.json``.
+
+    Args:
+      results_dir: a folder written by ``reproduce`` (``results.json``, ``meta.json``).
+      link: how the README links to that folder.
+    """
+    data = json.loads((Path(results_dir) / "results.json").read_text())
+    meta = data["meta"]
+    wall = meta.get("wall_time_s")
+    lines = [README_MARK, "",
+             f"`python -m rararl_jax.reproduce --scale {meta.get('scale', '?')} --seeds {meta.get('seeds', '?')}` "
+             f"({meta.get('date', '?')}, commit `{meta.get('commit', '?')}`) took "
+             f"{_fmt_wall(wall) if wall is not None else '?'} with training on {meta.get('machine', '?')}: "
+             f"{_run_line(meta)}.", ""]
+    lines += ["**The paper's claims** (each seed's catastrophe reward over its last three snapshots, "
+              "95% paired bootstrap intervals over seeds):", ""]
+    for c in data["claims"]:
+        lines.append(f"- **{_holds_word(c)}**: {c['claim']} ({_short_claim(c)})")
+    lines += ["", "**Table 1, powered**: catastrophe reward per episode, mean of the last three snapshots, "
+              "seed mean [95% interval over seeds] · share of episodes with a crash; higher is better. "
+              "Columns: " + "; ".join(f"{report.CONDITION_LABELS.get(k, k)}: {v}"
+                                      for k, v in data.get("conditions", {}).items()) + ".", ""]
+    powered = _powered_from_csv_rows(data["powered"])
+    lines += [power.powered_overview_markdown(powered).rstrip(), "",
+              f"Final snapshots, the paper's best-over-snapshots form, figures and every comparison: "
+              f"[{link}/]({link}/index.md)."]
+    return "\n".join(lines) + "\n"
+
+
+def _powered_from_csv_rows(rows: Sequence[Mapping[str, Any]]) -> dict:
+    """The overview's fields of a powered table, back from ``results.json``'s flat rows."""
+    out: dict = {}
+    for r in rows:
+        n = int(r["seeds"])
+        out.setdefault(r["config"], {})[r["condition"]] = {
+            "last": stats.Interval(r["last"], r["last_lo"], r["last_hi"], n),
+            "final": stats.Interval(r["final"], r["final_lo"], r["final_hi"], n),
+            "crash_last": r["crash_last"], "crash_final": r["crash_final"]}
+    return {c: out[c] for c in report.ordered_configs(out)}
+
+
+def update_readme(readme: str | os.PathLike, results_dir: str | os.PathLike, link: str = "docs/results") -> str:
+    """Replace the body of the README's ``## Results`` section with :func:`readme_section`; returns the path."""
+    path = Path(readme)
+    text = path.read_text(encoding="utf-8")
+    m = re.search(r"^## Results[ \t]*\n", text, flags=re.M)
+    if m is None:
+        raise ValueError(f"{path} has no '## Results' section")
+    nxt = re.search(r"^## ", text[m.end():], flags=re.M)
+    end = m.end() + nxt.start() if nxt else len(text)
+    path.write_text(text[:m.end()] + "\n" + readme_section(results_dir, link) + "\n" + text[end:],
+                    encoding="utf-8")
+    return str(path)
+
+
+__all__ = ["README_MARK", "readme_section", "update_readme", "write_index", "write_results_json"]
+
+if __name__ == "__main__":  # ``python -m rararl_jax.results``: the CLI lives in rararl_jax.cli
+    from rararl_jax.cli import results_main
+
+    raise SystemExit(results_main())
