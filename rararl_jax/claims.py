@@ -14,8 +14,9 @@ Verdict of an interval [lo, hi] of a difference claimed to be positive:
 * **holds**: lo > 0 (the improvement is there in the interval's every resample);
 * **does not hold**: hi <= 0 (no improvement in any resample: A is worse, or
   exactly as good, e.g. both never crash);
-* **inconclusive**: otherwise, or with fewer than two shared seeds (no interval),
-  or when a configuration the claim needs is missing.
+* **inconclusive**: otherwise, or with fewer than ``MIN_SEEDS`` (5) shared
+  seeds (a percentile bootstrap over 2-4 values covers far less than its
+  nominal 95%), or when a configuration the claim needs is missing.
 
 Claims (a)-(c) are judged on their pooled difference; (d), "best of all",
 holds only if each of its comparisons holds and does not hold if any does not.
@@ -44,14 +45,15 @@ RISK_PAIRS = (("bsdqnrandriskaverse", "bsdqnrand"), ("bsdqnadvriskaverse", "bsdq
 METHOD = "bsdqnadvriskaverse"
 HOLDS, FAILS, INCONCLUSIVE = "holds", "does not hold", "inconclusive"
 WINDOW = 3
+MIN_SEEDS = 5  # the fewest shared seeds a verdict other than inconclusive needs
 
 # A comparison: (better, better's condition, worse, worse's condition), claimed better > worse.
 Comparison = tuple[str, str, str, str]
 
 
-def verdict(diff: stats.Interval | None) -> str:
+def verdict(diff: stats.Interval | None, min_seeds: int = MIN_SEEDS) -> str:
     """holds / does not hold / inconclusive for an interval of a difference claimed positive."""
-    if diff is None or diff.n < 2:
+    if diff is None or diff.n < max(2, min_seeds):
         return INCONCLUSIVE
     if diff.lo > 0.0:
         return HOLDS
@@ -61,7 +63,7 @@ def verdict(diff: stats.Interval | None) -> str:
 
 
 def _compare(values: Mapping[str, Mapping[str, Mapping[int, float]]], comp: Comparison,
-             level: float) -> dict[str, Any] | None:
+             level: float, min_seeds: int) -> dict[str, Any] | None:
     """One comparison's numbers and verdict, or None when a side is missing."""
     better, cond_b, worse, cond_w = comp
     a, b = values.get(cond_b, {}).get(better), values.get(cond_w, {}).get(worse)
@@ -70,7 +72,7 @@ def _compare(values: Mapping[str, Mapping[str, Mapping[int, float]]], comp: Comp
     diff = stats.paired_difference(a, b, level)
     return {"better": better, "better_condition": cond_b, "worse": worse, "worse_condition": cond_w,
             "a": float(np.mean(list(a.values()))), "b": float(np.mean(list(b.values()))),
-            "diff": diff, "verdict": verdict(diff)}
+            "diff": diff, "verdict": verdict(diff, min_seeds)}
 
 
 def _fmt(c: Mapping[str, Any]) -> str:
@@ -83,11 +85,12 @@ def _fmt(c: Mapping[str, Any]) -> str:
             f"{c['b']:.2f}: difference {d.mean:+.2f}{rng}, {c['verdict']}")
 
 
-def _pooled(values, comparisons: Sequence[Comparison], level: float) -> tuple[stats.Interval | None, list, list]:
+def _pooled(values, comparisons: Sequence[Comparison], level: float,
+            min_seeds: int) -> tuple[stats.Interval | None, list, list]:
     """(interval of the per-seed mean difference over the available comparisons, their results, missing)."""
     done, missing = [], []
     for comp in comparisons:
-        r = _compare(values, comp, level)
+        r = _compare(values, comp, level, min_seeds)
         if r is None:
             missing.append(f"{comp[0]}/{comp[1]} or {comp[2]}/{comp[3]}")
         else:
@@ -103,21 +106,22 @@ def _pooled(values, comparisons: Sequence[Comparison], level: float) -> tuple[st
     return stats.bootstrap_interval(d, level), done, missing
 
 
-def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, *,
+def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, min_seeds: int, *,
            every: bool = False) -> dict[str, Any]:
-    pooled, done, missing = _pooled(values, comparisons, level)
+    pooled, done, missing = _pooled(values, comparisons, level, min_seeds)
     if missing and every:
         v = INCONCLUSIVE if not any(c["verdict"] == FAILS for c in done) else FAILS
     elif every:
         verdicts = {c["verdict"] for c in done}
         v = FAILS if FAILS in verdicts else HOLDS if verdicts == {HOLDS} else INCONCLUSIVE
     else:
-        v = verdict(pooled) if not missing else INCONCLUSIVE
+        v = verdict(pooled, min_seeds) if not missing else INCONCLUSIVE
     parts = []
     if pooled is not None and not every:
         rng = f" [{pooled.lo:+.2f}, {pooled.hi:+.2f}]" if pooled.n >= 2 else " (one seed, no interval)"
+        few = f" (fewer than {min_seeds} seeds: inconclusive)" if pooled.n < min_seeds else ""
         parts.append(f"mean difference over {len(done)} comparisons {pooled.mean:+.2f}{rng}, "
-                     f"{pooled.n} seeds")
+                     f"{pooled.n} seeds{few}")
     parts += [_fmt(c) for c in done] or ["needed configs missing"]
     if missing:
         parts.append("missing: " + ", ".join(missing))
@@ -132,8 +136,8 @@ def claim_values(rows: Iterable[Mapping[str, Any]], window: int = WINDOW) -> dic
     return {c: window_values(rows, "catastrophe", c, window) for c in conditions}
 
 
-def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW,
-                     level: float = stats.LEVEL) -> list[dict[str, Any]]:
+def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW, level: float = stats.LEVEL,
+                     min_seeds: int = MIN_SEEDS) -> list[dict[str, Any]]:
     """Check the paper's four claims (see the module docstring) on curve rows.
 
     Args:
@@ -141,6 +145,7 @@ def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW,
         scripted reference, are ignored).
       window: snapshots averaged per seed (the last ``window``).
       level: interval coverage.
+      min_seeds: the fewest shared seeds for a verdict other than inconclusive.
 
     Returns:
       Four dicts ``{"claim", "verdict" (holds | does not hold | inconclusive),
@@ -156,13 +161,13 @@ def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW,
     comps_d = [(METHOD, "adversarial", cfg, "adversarial") for cfg in CONFIG_ORDER if cfg != METHOD]
     return [
         _claim("(a) Adversarial perturbation is stronger than random perturbation (catastrophe reward "
-               "under random minus under adversarial, over the six configs).", values, comps_a, level),
+               "under random minus under adversarial, over the six configs).", values, comps_a, level, min_seeds),
         _claim("(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and their "
-               "risk-averse variants beat bsdqn under random and adversarial tests).", values, comps_b, level),
+               "risk-averse variants beat bsdqn under random and adversarial tests).", values, comps_b, level, min_seeds),
         _claim("(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, bsdqnadvriskaverse "
-               "> bsdqnadv under random and adversarial tests).", values, comps_c, level),
+               "> bsdqnadv under random and adversarial tests).", values, comps_c, level, min_seeds),
         _claim("(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack "
-               "(it beats each other config).", values, comps_d, level, every=True),
+               "(it beats each other config).", values, comps_d, level, min_seeds, every=True),
     ]
 
 

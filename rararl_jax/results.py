@@ -119,8 +119,8 @@ def write_index(
     if claims and "verdict" in claims[0]:
         lines += [f"Each seed's catastrophe reward averaged over its last {power.WINDOW} snapshots; "
                   "differences paired over seeds with 95% bootstrap intervals; **holds** when the whole "
-                  "interval is above 0, **does not hold** when none of it is, else **inconclusive** "
-                  "(rules: `rararl_jax/claims.py`).", ""]
+                  "interval is above 0, **does not hold** when none of it is, else (or with fewer than 5 "
+                  "seeds) **inconclusive** (rules: `rararl_jax/claims.py`, docs/evaluation.md).", ""]
     for c in claims:
         lines.append(f"- **{_holds_word(c)}** — {c['claim']}  ")
         lines.append(f"  Evidence: {c['evidence']}")

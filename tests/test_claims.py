@@ -41,6 +41,8 @@ def test_verdict_rule():
     assert claims.verdict(iv(0.0, 0.0, 0.0, 5)) == FAILS  # exactly as good: no improvement
     assert claims.verdict(iv(0.5, -0.1, 1.0, 5)) == INCONCLUSIVE
     assert claims.verdict(iv(1.0, 1.0, 1.0, 1)) == INCONCLUSIVE  # one seed: no interval
+    assert claims.verdict(iv(1.0, 0.5, 2.0, 4)) == INCONCLUSIVE  # too few seeds to trust the interval
+    assert claims.verdict(iv(1.0, 0.5, 2.0, 4), min_seeds=3) == HOLDS
     assert claims.verdict(None) == INCONCLUSIVE
 
 
@@ -116,6 +118,10 @@ def test_missing_configs_or_seeds_are_inconclusive():
     one_seed = make_rows(PAPER, seeds=(0,))
     assert verdicts(one_seed) == [INCONCLUSIVE] * 4
     assert "one seed, no interval" in summarize_claims(one_seed)[0]["evidence"]
+    four = make_rows(PAPER, seeds=(0, 1, 2, 3))
+    assert verdicts(four) == [INCONCLUSIVE] * 4
+    assert "fewer than 5 seeds" in summarize_claims(four)[0]["evidence"]
+    assert [c["verdict"] for c in summarize_claims(four, min_seeds=4)] == [HOLDS] * 4
 
 
 def test_claims_use_the_last_three_snapshots_and_ignore_the_reference():

@@ -24,7 +24,7 @@ def _rows():
     return [{"config": cfg, "seed": seed, "step": step, "condition": cond, "catastrophe": v + 0.1 * seed,
              "crashed": 0.5, "total_progress": 100.0}
             for cfg, by_cond in VALUES.items() for cond, v in by_cond.items()
-            for seed in range(3) for step in (10, 20, 30)]
+            for seed in range(5) for step in (10, 20, 30)]
 
 
 def _write(out):
