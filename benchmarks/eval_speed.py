@@ -30,7 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rararl_jax import build, reproduce
-from rararl_jax.config import CONFIG_NAMES, load_config
+from rararl_jax.config import load_config
+from rararl_jax.report import CONFIG_ORDER
 from rararl_jax.env import STATE_OBS_SIZE
 from rararl_jax.rundir import RunDir
 
@@ -68,7 +69,7 @@ def main() -> int:
           f"{args.snapshots} snapshots per config, 5 conditions, no persistent compilation cache")
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp) / "runs"
-        for name in CONFIG_NAMES:
+        for name in CONFIG_ORDER:
             fake_run(runs, name, args.scale, args.seeds, args.snapshots, overrides)
         perturbers, _, _ = reproduce.attackers(runs, available=False)
         stamps: list[tuple[str, float]] = []

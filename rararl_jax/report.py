@@ -42,7 +42,9 @@ import numpy as np
 
 from rararl_jax.config import CONFIG_NAMES
 
-CONFIG_ORDER = CONFIG_NAMES  # display order: the paper's Table 1 rows
+# The paper's six configurations, Table 1's rows in display order (a reference configuration
+# such as ``advscripted`` is trained by ``reproduce`` but is an attacker, not a row).
+CONFIG_ORDER = tuple(c for c in CONFIG_NAMES if c != "advscripted")
 REFERENCE_ROW = "scripted_driver"  # the scripted limit driver: a fixed victim of every attacker
 PAPER_CONDITIONS = ("none", "random", "adversarial")  # the paper's three test conditions
 # ... and the two fixed attackers of every driver: the scripted wall seeker and an

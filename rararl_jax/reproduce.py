@@ -55,7 +55,7 @@ from rararl_jax import evaluate as ev
 from rararl_jax import figures, power, report, results
 from rararl_jax._xla import enable_compilation_cache
 from rararl_jax.claims import summarize_claims
-from rararl_jax.config import CONFIG_NAMES, ConfigError, load_config
+from rararl_jax.config import ConfigError, load_config
 from rararl_jax.rundir import RunDir, RunError
 from rararl_jax.runner import run
 
@@ -108,7 +108,7 @@ def reference_available(scale: str, overrides: Sequence[str] = ()) -> bool:
 
 
 def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
-              configs: Sequence[str] = CONFIG_NAMES, log: Callable[[str], None] = print,
+              configs: Sequence[str] = report.CONFIG_ORDER, log: Callable[[str], None] = print,
               clock: WallClock | None = None) -> bool:
     """Train every config into ``out/runs/NAME``: complete runs reused, partial ones resumed.
 
@@ -188,11 +188,11 @@ def evaluate_all(runs: Path, perturbers: dict[str, Any], cache: Path, *, perturb
     """Curve rows of every snapshot of the six configs and of the scripted reference, cached per snapshot."""
     rows = []
     extra = {k: v for k, v in perturbers.items() if k != "adversarial"}
-    for name in CONFIG_NAMES:
+    for name in report.CONFIG_ORDER:
         rows += ev.evaluate_run(runs / name, perturbers["adversarial"], attackers=extra,
                                 perturb_every=perturb_every, cache=cache / name, log=log,
                                 td_conditions=("adversarial",) if name in ADV_CONFIGS else ())
-    config = RunDir(runs / CONFIG_NAMES[0]).config()
+    config = RunDir(runs / report.CONFIG_ORDER[0]).config()
     rows += ev.evaluate_reference(config, perturbers["adversarial"], attackers=extra, perturb_every=perturb_every,
                                   cache=cache / f"{ev.REFERENCE_DRIVER}.json", log=log)
     return rows
@@ -279,7 +279,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     clock = WallClock(out / "wall.json")
     clock.phase("setup")
     available = reference_available(scale, overrides)
-    configs = CONFIG_NAMES + ((REFERENCE_ATTACKER,) if available else ())
+    configs = report.CONFIG_ORDER + ((REFERENCE_ATTACKER,) if available else ())
     if not train_all(scale, seeds, out, overrides, configs, log=log, clock=clock):
         clock.tick()
         return None

@@ -14,8 +14,7 @@ import pytest
 from rararl_jax import evaluate as ev
 from rararl_jax import reproduce as rp
 from rararl_jax.cli import reproduce_main
-from rararl_jax.config import CONFIG_NAMES
-from rararl_jax.report import CONDITION_ORDER, REFERENCE_ROW
+from rararl_jax.report import CONDITION_ORDER, CONFIG_ORDER, REFERENCE_ROW
 from rararl_jax.rundir import RunDir
 
 RETRAINED = ("bsdqnadv", "bsdqnadvriskaverse")
@@ -106,7 +105,7 @@ def test_reproduce_writes_every_file(smoke_results):
         assert (smoke_results / name).stat().st_size > 0, name
     with open(smoke_results / "table1.csv") as f:
         table = list(csv.DictReader(f))
-    assert {r["config"] for r in table} == set(CONFIG_NAMES) | {REFERENCE_ROW}
+    assert {r["config"] for r in table} == set(CONFIG_ORDER) | {REFERENCE_ROW}
     assert {r["condition"] for r in table} == set(CONDITION_ORDER)
     powered = (smoke_results / "table_powered.md").read_text()
     assert "| *scripted driver* |" in powered and "### Adv. vs scripted" in powered
@@ -143,3 +142,18 @@ def test_evaluation_cache_is_reused_only_with_the_same_settings(smoke_runs, tmp_
     lines.clear()
     other = ev.evaluate_run(run, "wall_seeker", cache=tmp_path, perturb_every=2, log=lines.append)
     assert len(lines) == 3 and other != first
+
+
+def test_the_advscripted_attacker_comes_from_its_run_directory(smoke_runs, tmp_path):
+    """Until the advscripted config exists, a bsdqnadv smoke run stands in for its run directory."""
+    runs = tmp_path / "runs"
+    for name in (rp.ADV_SOURCE, rp.STAND_IN):
+        shutil.copytree(smoke_runs / name, runs / name)
+    shutil.copytree(smoke_runs / "bsdqnadv", runs / rp.REFERENCE_ATTACKER)
+    perturbers, described, notes = rp.attackers(runs, available=True)
+    assert str((runs / rp.REFERENCE_ATTACKER).resolve()) in perturbers["advscripted"].source
+    assert not notes and "STAND-IN" not in described["advscripted"]
+    assert perturbers["wall_seeker"] == "wall_seeker" and rp.ADV_SOURCE in perturbers["adversarial"].source
+    stand_in, described, notes = rp.attackers(runs, available=False)
+    assert str((runs / rp.STAND_IN).resolve()) in stand_in["advscripted"].source
+    assert notes and described["advscripted"].startswith("STAND-IN")
