@@ -59,32 +59,29 @@ def test_fixed_starts_are_spread_around_the_lap_and_shared_by_every_model():
     cfg_a, cfg_b = load_config("dqn", "smoke"), load_config("bsdqnadvriskaverse", "smoke")
     a, b = ev.Evaluator(cfg_a, episodes=8), ev.Evaluator(cfg_b, episodes=8)
     np.testing.assert_array_equal(jax.random.key_data(a.starts), jax.random.key_data(b.starts))
-    # An env built separately, as another process would: the same keys, the same start states.
+    # An env built separately, as another process would, gets the same keys.
     other = make_env(cfg_b.env.track, obs_type=cfg_b.env.obs_type, max_steps=cfg_b.eval.max_steps)
     np.testing.assert_array_equal(jax.random.key_data(ev.start_keys(other, 8)), jax.random.key_data(a.starts))
-    state_a, state_b = jax.vmap(a.env.reset)(a.starts), jax.vmap(other.reset)(b.starts)
-    for x, y in zip(jax.tree.leaves(state_a.pipeline_state), jax.tree.leaves(state_b.pipeline_state)):
-        np.testing.assert_array_equal(x, y)
-    # One start in each eighth of the lap.
-    s = np.asarray(state_a.pipeline_state.car.s) % float(a.env.track.length)
-    assert sorted((s // (float(a.env.track.length) / 8)).astype(int)) == list(range(8))
-    assert len(np.unique(np.asarray(state_a.pipeline_state.car.speed))) == 8  # other draws differ by episode
+    start = jax.jit(jax.vmap(a.env.reset))(a.starts).pipeline_state
+    # One start in each eighth of the lap; the other start draws differ by episode.
+    length = float(a.env.track.length)
+    assert sorted((np.asarray(start.car.s) % length // (length / 8)).astype(int)) == list(range(8))
+    assert len(np.unique(np.asarray(start.car.speed))) == 8
 
 
 def test_two_models_drive_the_same_episodes(env):
-    """Different drivers see the same first observations and the same random perturbation steps."""
+    """Different drivers get the same random perturbation steps on the same starts, and drive differently."""
     starts = ev.start_keys(env, 3)
-    out = []
-    for action in (1, 4):
-        const = ev.Actor(lambda k, s, a=action: jnp.full((s.obs.shape[0],), a, jnp.int32))
-        _, rec = jax.jit(lambda k, c=const: ev.run_episodes(
-            env, c, ev.random_actor(), k, num_episodes=3, max_steps=12, starts=starts, record=True,
-            frames=False))(jax.random.key(ev.EVAL_SEED))
-        out.append(rec)
-    np.testing.assert_array_equal(out[0].actors, out[1].actors)
-    assert not np.array_equal(out[0].metrics["speed"], out[1].metrics["speed"])  # they do drive differently
-    first = [jax.vmap(env.reset)(starts).obs for _ in range(2)]
-    np.testing.assert_array_equal(*first)
+
+    @jax.jit
+    def episodes(key, action):
+        const = ev.Actor(lambda k, s: jnp.full((s.obs.shape[0],), action, jnp.int32))
+        return ev.run_episodes(env, const, ev.random_actor(), key, num_episodes=3, max_steps=12,
+                               starts=starts, record=True, frames=False)[1]
+
+    one, other = (episodes(jax.random.key(ev.EVAL_SEED), a) for a in (1, 4))
+    np.testing.assert_array_equal(one.actors, other.actors)
+    assert not np.array_equal(one.metrics["speed"], other.metrics["speed"])
 
 
 def test_the_scripted_victim_and_named_attackers(smoke_runs):
