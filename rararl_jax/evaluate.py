@@ -168,12 +168,12 @@ class Side(NamedTuple):
 
 
 @functools.lru_cache(maxsize=64)
-def _program(env: Any, protagonist: Side, perturber: Side | None, seeded: str, episodes: int,
-             max_steps: int, perturb_every: int, td_credit: bool) -> Callable:
-    """``fn(prot_params, prot_lambda, adv_params, adv_lambda, starts, key) -> EpisodeMetrics [S, E]``, jitted.
+def _program(env: Any, protagonist: Side, perturber: Side | None, episodes: int, max_steps: int,
+             perturb_every: int, td_credit: bool) -> Callable:
+    """``fn(prot_params [S], prot_lambda [S], adv_params, adv_lambda, starts, key) -> EpisodeMetrics [S, E]``, jitted.
 
-    ``seeded`` names the side whose params and lambda carry the seed axis S
-    (``"protagonist"`` or ``"perturber"``); the other side's are shared.
+    The protagonist's params and lambda carry the seed axis S; the perturber's,
+    the reset keys and the rollout key are shared by every seed.
     """
 
     def one(prot_params, prot_lambda, adv_params, adv_lambda, starts, key):
@@ -182,8 +182,7 @@ def _program(env: Any, protagonist: Side, perturber: Side | None, seeded: str, e
                             num_episodes=episodes, max_steps=max_steps, perturb_every=perturb_every,
                             starts=starts, td_credit=td_credit)
 
-    axes = (0, 0, None, None) if seeded == "protagonist" else (None, None, 0, 0)
-    return jit(jax.vmap(one, in_axes=(*axes, None, None)))
+    return jit(jax.vmap(one, in_axes=(0, 0, None, None, None, None)))
 
 
 def evaluate_actors(env: Any, protagonist: Actor, perturber: Actor | None, *, num_episodes: int,
@@ -260,6 +259,11 @@ class Evaluator:
         if adversary is not None:
             self.attackers["adversarial"] = adversary
         self.attackers.update(attackers or {})
+        allowed = ("random", *SCRIPTED_POLICIES)
+        for name, a in self.attackers.items():
+            if is_scripted(a) and a not in allowed:
+                raise ValueError(f"condition {name!r}: unknown scripted perturber {a!r}; allowed: "
+                                 f"{', '.join(allowed)}, or a trained adversary")
         self.starts = start_keys(self.env, self.episodes)
 
     def conditions(self) -> tuple[str, ...]:
@@ -282,8 +286,8 @@ class Evaluator:
 
     def _run(self, protagonist: Side, condition: str, prot_params: Any, prot_lambda: Any) -> list[dict]:
         pert, adv_params, adv_lambda = self._perturber(condition)
-        fn = _program(self.env, protagonist, pert, "protagonist", self.episodes, self.max_steps,
-                      self.perturb_every, condition in self.td_conditions)
+        fn = _program(self.env, protagonist, pert, self.episodes, self.max_steps, self.perturb_every,
+                      condition in self.td_conditions)
         return _per_seed(fn(prot_params, prot_lambda, adv_params, adv_lambda, self.starts,
                             jax.random.key(EVAL_SEED)))
 

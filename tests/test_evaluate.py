@@ -98,6 +98,8 @@ def test_the_scripted_victim_and_named_attackers(smoke_runs):
     seek = e.evaluate_fixed(ev.REFERENCE_DRIVER, "wall_seeker")
     assert seek["perturbations"] == pytest.approx(40 // 11 + (40 % 11 == 10))
     assert e.evaluate_fixed(ev.REFERENCE_DRIVER, "adversarial")["perturbations"] == seek["perturbations"]
+    with pytest.raises(ValueError, match="unknown scripted perturber 'wall_seker'"):
+        ev.Evaluator(cfg, attackers={"typo": "wall_seker"})
 
 
 def test_evaluate_cli_on_a_trained_run(smoke_runs, capsys):
