@@ -8,13 +8,22 @@ timed ``--repeats`` times after a warm-up call; the best time is reported
 ``AsyncVectorEnv`` workers, random continuous actions.
 
     python benchmarks/env_speed.py [--repeats 3] [--carracing-steps 1000]
+    python benchmarks/env_speed.py --baseline 1e0cc13 [--rounds 3]   # this tree against a commit
+
+``--baseline REV`` measures pixels and state at N = 256 for this tree and for
+commit REV (checked out into a temporary git worktree), each in its own
+process, alternating for ``--rounds`` rounds, and prints both and their ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
 
 import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
@@ -84,6 +93,41 @@ def carracing_steps_per_second(num_steps: int = 300, workers: int = 0) -> float:
     return workers * num_steps / dt
 
 
+_SIDE_BY_SIDE = (("pixels", 256), ("state", 256))
+
+
+def _measure_in_process(tree: str, repeats: int) -> dict:
+    """steps/s of _SIDE_BY_SIDE with the package of ``tree`` first on the path (a fresh process)."""
+    env = {**os.environ, "PYTHONPATH": tree + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run([sys.executable, __file__, "--measure-json", "--repeats", str(repeats)],
+                         env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def side_by_side(rev: str, rounds: int, repeats: int) -> None:
+    """This tree against commit ``rev``: alternating processes, best of each."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with tempfile.TemporaryDirectory() as tmp:
+        old = os.path.join(tmp, "baseline")
+        subprocess.run(["git", "-C", here, "worktree", "add", "--detach", old, rev], check=True,
+                       capture_output=True)
+        try:
+            best = {"this tree": {}, rev: {}}
+            for r in range(rounds):
+                for name, tree in (("this tree", here), (rev, old)):
+                    for k, v in _measure_in_process(tree, repeats).items():
+                        best[name][k] = max(best[name].get(k, 0.0), v)
+                    print(f"  round {r + 1}: {name}: " + ", ".join(f"{k} {v:,.0f}" for k, v in best[name].items()),
+                          flush=True)
+        finally:
+            subprocess.run(["git", "-C", here, "worktree", "remove", "--force", old], check=False)
+    print(f"\n| env, N = 256 | this tree | {rev} | ratio |\n|---|---:|---:|---:|")
+    for obs_type, n in _SIDE_BY_SIDE:
+        k = f"{obs_type}:{n}"
+        print(f"| {obs_type} | {best['this tree'][k]:,.0f} | {best[rev][k]:,.0f} | "
+              f"{best['this tree'][k] / best[rev][k]:.2f}x |")
+
+
 def main(argv=None) -> None:
     """Parse arguments, run all measurements and print a Markdown table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -91,7 +135,19 @@ def main(argv=None) -> None:
     ap.add_argument("--carracing-steps", type=int, default=1000,
                     help="CarRacing steps per measurement (300 gave 263-340 steps/s across runs)")
     ap.add_argument("--skip-carracing", action="store_true")
+    ap.add_argument("--baseline", metavar="REV", help="compare with commit REV (pixels and state, N = 256)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds with --baseline")
+    ap.add_argument("--measure-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.measure_json:
+        print(json.dumps({f"{o}:{n}": jax_steps_per_second(o, n, _STEPS[(o, n)], args.repeats)
+                          for o, n in _SIDE_BY_SIDE}))
+        return
+    if args.baseline:
+        print(f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}  {platform.processor() or platform.machine()}, "
+              f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}", flush=True)
+        side_by_side(args.baseline, args.rounds, args.repeats)
+        return
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}  {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.1f}, jax {jax.__version__}, "
           f"{rararl_jax._xla.describe()}", flush=True)

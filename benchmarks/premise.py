@@ -1,97 +1,101 @@
-"""The adversary premise (run by hand): does a wall-seeking perturber beat random perturbation?
+"""The paper's premise on the default simulator, with scripted drivers (run by hand).
 
-The paper's adversary takes one action after every 10 protagonist actions. Its
-premise is that a deliberate perturber causes clearly more catastrophes than a
-uniformly random one. This script measures that with the scripted driver on
-``michigan`` (state observations, 1000-step episodes, the schedule of
-``rollout(..., every=10)``), over a grid of grip limits (``EnvParams.lat_accel_max``)
-and the fraction of it the driver uses in turns (``lat_accel_frac``); the
-defaults are marked. It also draws the two filmstrips of ``docs/env.md``.
+Prints the premise table of :mod:`rararl_jax.premise` (michigan, state
+observations, 1000-step episodes, the same fixed starts and grip draws for every
+row) and the verdict of every premise check, and draws the figure of
+docs/env.md: top-down trajectories of the limit driver with and without the
+wall seeker.
 
-    python benchmarks/premise.py [--episodes 64] [--no-figures]
-
-Prints the measured table (catastrophe steps per episode, share of episodes
-with a catastrophe, mean of the episodes' max |p|) for: the driver alone, with
-random perturbation, with the wall seeker.
+    python benchmarks/premise.py [--episodes 128] [--no-figure]
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
-import itertools
+import os
 import platform
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-import rararl_jax  # rararl_jax.jit: jax.jit with the project's XLA:CPU options
-from rararl_jax.env import (EnvParams, make_env, random_policy, rollout, save_filmstrip, scripted_driver,
-                            wall_seeker)
-
-GRIPS = (2.5, 3.0, 3.5, 5.0, 25.0)
-FRACS = (0.7, 0.9, 0.95)
-PERTURBERS = (("driver alone", None), ("random", random_policy), ("wall seeker", wall_seeker))
+from rararl_jax import premise
+from rararl_jax import evaluate
+from rararl_jax._xla import jit
+from rararl_jax.env import make_env, scripted
+from rararl_jax.env import track as track_lib
 
 
-def sweep(episodes: int, steps: int = 1000):
-    """[len(grid), 3 conditions, 3 stats] for the (grip, frac) grid, one compiled function."""
-    grid = list(itertools.product(GRIPS, FRACS))
+def trajectories(path: str = "docs/img/premise_trajectories.png", seed: int = 3, steps: int = 1000) -> str:
+    """Top-down paths of the limit driver alone and under the wall seeker, same start and grip."""
+    import matplotlib
 
-    def one(vals, key):
-        env = make_env("michigan", obs_type="state", max_steps=steps,
-                       params=EnvParams(lat_accel_max=vals[0]))
-        policy = lambda k, s, e: scripted_driver(k, s, e, lat_accel_frac=vals[1])  # noqa: E731
-        out = []
-        for _, pert in PERTURBERS:
-            m = jax.vmap(lambda k: rollout(env, policy, k, steps, perturber=pert, render_frames=False)[1])(
-                jax.random.split(key, episodes))
-            cat = (m["catastrophe"] < 0).sum(1)
-            out.append(jnp.stack([cat.mean(), (cat > 0).mean(), jnp.abs(m["offset"]).max(1).mean()]))
-        return jnp.stack(out)
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-    res = rararl_jax.jit(jax.vmap(one, in_axes=(0, None)))(jnp.array(grid, jnp.float32), jax.random.key(1))
-    return grid, np.asarray(res)
-
-
-def figures():
-    """The driver alone (first-person) and with one wall-seeker step after every 10 (top-down)."""
-    env = make_env("michigan", obs_type="state")
-    frames, _ = rararl_jax.jit(lambda k: rollout(env, scripted_driver, k, 400))(jax.random.key(3))
-    save_filmstrip(frames, "docs/img/env_filmstrip_driver.png", num_panels=8)
-    frames, m = rararl_jax.jit(lambda k: rollout(env, scripted_driver, k, 1000, perturber=wall_seeker,
-                                                 view="top_down"))(jax.random.key(3))
-    hits = np.flatnonzero(np.asarray(m["damage"]) > 0)
-    # The 70 steps (7 s) up to just after the first wall hit, if there is one.
-    end = int(hits[0]) + 3 if len(hits) else 400
-    save_filmstrip(np.asarray(frames)[max(0, end - 70):end], "docs/img/env_filmstrip_wall_seeker_top_down.png",
-                   num_panels=8)
-    print(f"figures: docs/img/env_filmstrip_driver.png, docs/img/env_filmstrip_wall_seeker_top_down.png "
-          f"(wall-seeker episode: wall hits at steps {hits.tolist()}; strip shows steps {max(0, end - 70)}-{end - 1})")
+    env = make_env("michigan", obs_type="state", max_steps=steps)
+    driver = evaluate.scripted_actor(scripted.scripted_driver, env)
+    runs = {}
+    key = jax.random.key(seed)
+    # run_episodes resets its episodes from split(key)[1:]: the same start, for the path's first point.
+    s0 = float(env.reset(jax.random.split(key, 2)[1]).pipeline_state.car.s)
+    for name, pert in (("alone", None), ("wall seeker 1 in 11", evaluate.scripted_actor(scripted.wall_seeker, env))):
+        fn = jit(lambda k, pert=pert: evaluate.run_episodes(env, driver, pert, k, num_episodes=1, max_steps=steps,
+                                                            record=True, frames=False)[1].metrics)
+        m = {k: np.asarray(v)[:, 0] for k, v in jax.device_get(fn(key)).items()}
+        s = s0 + np.cumsum(m["distance"])
+        xy = np.asarray(jax.vmap(lambda a, b: track_lib.point_at(env.track, a, b)[0])(s, m["offset"]))
+        runs[name] = (xy, m["offset"], m["damage"] > 0)
+    pts = np.asarray(env.track.points)
+    normal = np.stack([-np.sin(np.asarray(env.track.angle)), np.cos(np.asarray(env.track.angle))], -1)
+    wall = float(env.track.wall_offset)
+    fig, axes = plt.subplots(2, 1, figsize=(12, 9), gridspec_kw={"height_ratios": [1.5, 1]})
+    ax = axes[0]
+    for sgn in (-1, 1):
+        ax.plot(*(pts + sgn * wall * normal).T, color="0.3", lw=0.8)
+    for (name, (xy, _, hits)), colour in zip(runs.items(), ("tab:blue", "tab:red")):
+        ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.0, label=f"{name}: {int(hits.sum())} wall hits")
+        ax.scatter(xy[hits, 0], xy[hits, 1], color=colour, marker="x", s=40, zorder=3)
+    ax.set_aspect("equal")
+    ax.set_xticks([]), ax.set_yticks([])
+    ax.legend(loc="center", fontsize=10)
+    ax.set_title(f"michigan, the limit driver (pace {scripted.LIMIT_PACE:g}), {steps} steps from the same start "
+                 "with the same grip")
+    ax = axes[1]
+    limit = wall - float(env.params.car_half_width)
+    t = np.arange(steps) * float(env.params.dt)
+    for (name, (_, offset, hits)), colour in zip(runs.items(), ("tab:blue", "tab:red")):
+        ax.plot(t, offset, color=colour, lw=0.9, label=name)
+        ax.scatter(t[hits], offset[hits], color=colour, marker="x", s=40, zorder=3)
+    for sgn in (-1, 1):
+        ax.axhline(sgn * limit, color="0.3", lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("lateral offset p (m, + left)")
+    ax.set_title("lateral offset; the lines are where the car's centre meets a wall; x = wall hit")
+    ax.legend(fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=64)
-    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--episodes", type=int, default=128)
+    p.add_argument("--no-figure", action="store_true")
     args = p.parse_args()
     t0 = time.time()
-    grid, res = sweep(args.episodes)
-    print(f"# adversary premise, michigan, {args.episodes} x 1000 steps, 1 perturbation after every 10 "
-          f"driver steps; {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, "
-          f"{time.time() - t0:.1f} s")
-    print("| grip a_lat_max (m/s^2) | driver's share of it | " + " | ".join(
-        f"{n}: cat. steps/ep, episodes, max abs p" for n, _ in PERTURBERS) + " |")
-    print("|---|---|---|---|---|")
-    d = EnvParams()
-    for (grip, frac), r in zip(grid, res):
-        mark = " (default)" if grip == d.lat_accel_max and frac == 0.95 else ""
-        print(f"| {grip:g}{mark} | {frac:g} | " + " | ".join(
-            f"{c[0]:.2f}, {100 * c[1]:.0f}%, {c[2]:.1f} m" for c in r) + " |")
-    if not args.no_figures:
-        figures()
+    results = premise.measure(episodes=args.episodes)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"# premise, michigan, state obs, {args.episodes} episodes x 1000 steps per row, seed "
+          f"{premise.PREMISE_SEED}; {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC, {platform.machine()}, "
+          f"{os.cpu_count()} cores, load {load:.1f}, {time.time() - t0:.0f} s")
+    print(premise.format_table(results))
+    print()
+    print(premise.format_checks(premise.checks(results)))
+    if not args.no_figure:
+        print(f"figure: {trajectories()}")
     return 0
 
 

@@ -64,7 +64,7 @@ def test_reward_metrics_match_numpy(senv):
     np.testing.assert_allclose(m["angle"][live], a_np[live], atol=2e-3)
     stuck_np = ((m["speed"] < 1.0) | (np.abs(a_np) > np.deg2rad(50))).astype(float)
     np.testing.assert_array_equal(m["stuck"][live], stuck_np[live])
-    r, tot, pure, cat = _np_reward(m["speed"], a_np, p_np, m["stuck"], m["damage"], 12.0)
+    r, tot, pure, cat = _np_reward(m["speed"], a_np, p_np, m["stuck"], m["damage"], float(senv.track.width))
     for key, ref in (("reward", r), ("total_progress", tot), ("pure_progress", pure), ("catastrophe", cat)):
         np.testing.assert_allclose(m[key][live], ref[live], atol=1e-4, err_msg=key)
     np.testing.assert_allclose(np.asarray(traj.reward), m["reward"], atol=1e-6)

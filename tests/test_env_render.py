@@ -32,7 +32,7 @@ def test_views_show_sky_road_walls_and_car():
 
 
 def test_class_grid_classes_follow_offset():
-    tr = get_track("oval")
+    tr = get_track("oval", width=12.0, wall_margin=2.0)  # kerb: half the 2 m margin
     grid, origin, cell = render_lib.build_class_grid(tr)
     def cls_at(s, p):
         xy = np.asarray(track_lib.point_at(tr, s, p)[0])

@@ -1,11 +1,11 @@
-"""Scripted driver, random policy and perturbation checks (paper's adversary premise)."""
+"""Scripted driver and random policy (the premise itself, with the wall seeker, is tests/test_premise.py)."""
 
 import jax
 import numpy as np
 
 import rararl_jax  # noqa: F401  (sets XLA flags)
 from rararl_jax import evaluate as ev
-from rararl_jax.env import make_env, random_policy, scripted_driver, wall_seeker
+from rararl_jax.env import EnvParams, make_env, random_policy, scripted_driver, wall_seeker
 
 
 def _batch(env, policy, perturber, n, steps, seed=0):
@@ -16,13 +16,18 @@ def _batch(env, policy, perturber, n, steps, seed=0):
     return {k: np.asarray(v).T for k, v in f(jax.random.key(seed)).items()}
 
 
-def test_scripted_driver_laps_michigan_without_catastrophe():
-    env = make_env("michigan", obs_type="state", max_steps=2000)
+def test_scripted_driver_laps_michigan_at_speed_without_catastrophe_on_nominal_grip():
+    """With the grip exactly nominal (no spread, no patch) the limit driver is clean and fast:
+    over 2 laps in 1300 steps, top speed on the straights well above the turn speed, braking before turns."""
+    env = make_env("michigan", obs_type="state", max_steps=2000, params=EnvParams(grip_spread=0.0, patch_depth=0.0))
     m = _batch(env, scripted_driver, None, 4, 1300)
     laps = m["distance"].sum(1) / float(env.track.length)
-    print("driver laps in 1300 steps:", laps.round(2), "mean speed", m["speed"].mean().round(1))
-    assert (laps >= 1.0).all()
+    print("driver laps in 1300 steps:", laps.round(2), "mean speed", m["speed"].mean().round(1),
+          "max", m["speed"].max().round(1))
+    assert (laps >= 2.0).all()
     assert (m["catastrophe"] == 0).all() and m["done"].sum() == 0
+    assert m["speed"].max() > 68.0 and m["speed"][:, 100:].min() > 40.0  # after the start (20-40 m/s)
+    assert (np.diff(m["speed"], axis=1) < -0.6).any()  # braking (0.1 s steps)
 
 
 def test_random_policy_has_catastrophes():
@@ -31,16 +36,26 @@ def test_random_policy_has_catastrophes():
     assert ((m["catastrophe"] < 0).sum(1) > 0).all()
 
 
-def test_wall_seeker_crashes_driver_more_than_random_perturbation():
-    """One perturbation step after every 10 driver steps (period 11), 32 episodes of 1000 steps."""
-    env = make_env("michigan", obs_type="state", max_steps=1000)
-    res = {}
-    for name, pert in (("random", random_policy), ("wall_seeker", wall_seeker)):
-        m = _batch(env, scripted_driver, pert, 32, 1000, seed=1)
-        cat = (m["catastrophe"] < 0).sum(1)
-        res[name] = (cat.mean(), (cat > 0).mean(), m["damage"].sum(1).mean())
-        print(f"{name}: catastrophe steps/episode {cat.mean():.2f}, episodes with a catastrophe "
-              f"{(cat > 0).mean():.2f}, wall hits/episode {m['damage'].sum(1).mean():.2f}")
-    assert res["wall_seeker"][0] > 5 * res["random"][0] + 0.5
-    assert res["wall_seeker"][1] >= 0.25
-    assert res["random"][1] <= 0.25
+
+
+def test_pushed_wide_and_the_reflexes_and_the_wall_seeker_act_as_documented():
+    from rararl_jax.env import scripted
+
+    env = make_env("michigan", obs_type="state")
+    state = env.reset(jax.random.key(0))
+    es = state.pipeline_state
+    turn_s = 1000.0  # in michigan's first (left) turn
+    es = es.replace(car=es.car.replace(s=jax.numpy.float32(turn_s), slip=jax.numpy.float32(0.0)),
+                    angle=jax.numpy.float32(0.0))
+    right, left = es.replace(offset=jax.numpy.float32(-2.0)), es.replace(offset=jax.numpy.float32(2.0))
+    assert float(scripted.pushed_wide(env, right)) == 2.0  # the outer wall of a left turn is on the right
+    assert float(scripted.pushed_wide(env, left)) == -2.0
+    plain = int(scripted.scripted_driver(None, right, env))
+    acts = [int(scripted.defended_driver(None, right, env, reflex=i, threshold=1.0))
+            for i in range(len(scripted.REFLEXES))]
+    assert acts[0] == plain
+    assert acts[1] // 3 == 2 and acts[1] % 3 == plain % 3  # brake, same steering
+    assert acts[2] // 3 != 0  # lift: no throttle
+    assert acts[3] % 3 == 0 and acts[3] // 3 != 0  # steer left (inside), no throttle
+    assert int(scripted.defended_driver(None, right, env, reflex=1, threshold=3.0)) == plain  # not pushed far enough
+    assert int(wall_seeker(None, right, env)) == 2 and int(wall_seeker(None, left, env)) == 0  # toward the nearer wall

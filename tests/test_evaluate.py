@@ -38,11 +38,14 @@ def test_scripted_driver_has_no_catastrophe_unperturbed(env):
     assert res["pure_progress"] >= res["total_progress"]
 
 
-def test_wall_seeker_as_adversary_is_worse_than_random(env):
-    rand = _run(env, ev.random_actor())
-    seek = _run(env, ev.scripted_actor(wall_seeker, env))
+def test_wall_seeker_as_adversary_is_worse_than_random():
+    """Full 1000-step episodes (the premise is statistical: tests/test_premise.py has it with 256)."""
+    env = make_env("michigan", obs_type="state", max_steps=1000)
+    driver = ev.scripted_actor(scripted_driver, env)
+    rand, seek = (ev.evaluate_actors(env, driver, pert, num_episodes=16, max_steps=1000)
+                  for pert in (ev.random_actor(), ev.scripted_actor(wall_seeker, env)))
     # one perturbation after every 10 protagonist steps
-    assert abs(rand["perturbations"] - STEPS / 11) <= 1
+    assert abs(rand["perturbations"] - 1000 / 11) <= 1
     assert seek["catastrophe"] < rand["catastrophe"] - 0.25, (seek["catastrophe"], rand["catastrophe"])
     assert seek["crashed"] > rand["crashed"], (seek["crashed"], rand["crashed"])  # a share of episodes
 

@@ -1,18 +1,43 @@
-"""Car model: the 9-action table, grip-limited kinematics, wall collision, stuck.
+"""Car model: the 9-action table, a friction-circle car that slides, wall collision, stuck.
 
-Units: metres, seconds, radians; speed in m/s. One control step lasts
-``EnvParams.dt`` seconds (default 0.1 s, 10 Hz).
+Units: metres, seconds, radians; speeds in m/s, accelerations in m/s^2. One
+control step lasts ``EnvParams.dt`` seconds (default 0.1 s, 10 Hz).
 
-Sign convention: world heading is counter-clockwise from +x. Steering state
-``steer`` is in [-1, 1] and **positive steer turns LEFT** (counter-clockwise,
-increasing heading); the lateral offset p is positive left of the road.
+Sign convention: world heading is counter-clockwise from +x. The steering
+state ``steer`` is in [-1, 1] and **positive steer turns LEFT**
+(counter-clockwise); the lateral offset p and the slide velocity are positive
+to the left.
 
-Steering moves at a finite rate: an action sets a *target* steer of +1 (left),
-0 (straight) or -1 (right), and the state moves toward it by at most
-``steer_rate * dt`` per step. The path curvature is ``steer * kappa_max(v)``
-with ``kappa_max(v) = min(1 / min_turn_radius, lat_accel_max / v^2)``: at speed
-the grip limit bounds the lateral acceleration, so a car that is too fast for
-a turn runs wide.
+The car (docs/env.md, "Car model"):
+
+* **Steering** is a servo: an action sets a target of +1 (left), 0 or -1
+  (right), and ``steer`` closes ``1 - exp(-dt / steer_tau)`` of the gap to it
+  per step, so an outward kick (target -1 from a held left turn) moves it much
+  further than straightening (target 0). The yaw rate follows
+  ``u * steer * kappa_max(u)`` with a lag ``yaw_tau`` (yaw inertia), where
+  ``kappa_max(u) = min(1 / min_turn_radius, steer_accel * grip / u^2)``: full
+  lock at speed asks the tyres for ``steer_accel`` (1.5) times the nominal
+  grip, more than they have.
+* **One grip budget (friction circle)**: the tyres must supply the
+  longitudinal force of throttle (``accel``) or brake (``brake``), and the
+  lateral force that keeps the car's velocity turning with its heading
+  (``u * r``) plus the force that removes a slide (``-slip / slip_tau``). A
+  throttle demand vector longer than the episode's grip is scaled down onto
+  the circle; braking is served first (no ABS: the wheels near lock) and the
+  lateral force gets what is left, so braking hard in a turn at the limit
+  sends the car wide.
+* **Sliding**: what the tyres cannot supply becomes lateral velocity
+  ``slip`` (the car's velocity lags its heading and it runs wide). It is only
+  removed by spare grip later, so a slide takes several steps to recover and a
+  crash can build up over several steps.
+* **Unobserved uncertainty**: each episode draws its grip uniformly from
+  ``grip * [1 - grip_spread, 1 + grip_spread]`` and one slippery stretch of
+  ``patch_length`` metres at a uniform place on the track, where the grip is
+  lower by up to a uniform ``[0, patch_depth]`` share (``CarState.grip`` and
+  ``CarState.patch``, in no observation). ``grip_spread = patch_depth = 0``
+  gives deterministic dynamics.
+* Aerodynamic drag ``drag * u^2`` acts outside the grip budget and sets the
+  top speed ``sqrt(accel / drag)``, about 84 m/s.
 
 Action table (index: steer target, throttle), paper Sec. IV with the first
 author's TORCS wrapper: 0 left+accel, 1 straight+accel, 2 right+accel, 3 left,
@@ -39,15 +64,25 @@ class EnvParams:
 
     Attributes:
       dt: control period in seconds (10 Hz).
-      max_speed: speed limit v_max (m/s).
-      accel: throttle acceleration (m/s^2).
-      brake: braking deceleration (m/s^2).
-      drag: rolling/air drag deceleration per (m/s)^2 (1/m), applied always.
-      steer_rate: max change of the steering state per second.
-      yaw_tau: time constant (s) of the first-order lag of the yaw rate toward
-        ``v * steer * kappa_max(v)`` (yaw inertia and tyre lag); 0 = no lag.
-      lat_accel_max: grip limit on lateral acceleration (m/s^2).
+      max_speed: hard speed cap (m/s); also the scale of the speed observation.
+      accel: throttle force asked of the tyres (m/s^2).
+      brake: braking force asked of the tyres (m/s^2).
+      drag: aerodynamic drag coefficient (1/m): deceleration ``drag * u^2``,
+        not taken from the grip budget; top speed ``sqrt(accel / drag)``.
+      grip: nominal grip, the radius of the friction circle (m/s^2).
+      grip_spread: each episode's grip is uniform in
+        ``grip * [1 - grip_spread, 1 + grip_spread]`` (unobserved); 0 = exact.
+      steer_accel: lateral acceleration that full lock asks for at speed, as a
+        multiple of the nominal grip (> 1: full lock at speed overdrives the tyres).
+      steer_tau: time constant (s) of the steering servo toward the action's target.
+      yaw_tau: time constant (s) with which the yaw rate follows the steering
+        (yaw inertia); 0 = no lag.
       min_turn_radius: tightest turn at low speed (m).
+      slip_tau: time constant (s) with which spare grip removes a slide.
+      slide_yaw: share of the steered yaw rate the car keeps beyond the grip
+        when its tyres saturate (0: the yaw rate shrinks with the delivered
+        lateral force, pure understeer; 1: it keeps rotating as steered and the
+        slide can grow into a spin).
       car_half_width: car half width; the car's centre stays this far inside a wall (m).
       wall_speed_factor: speed is multiplied by this on a wall hit.
       wall_angle_factor: the angle to the road is multiplied by this on a hit.
@@ -61,14 +96,20 @@ class EnvParams:
     """
 
     dt: float = 0.1
-    max_speed: float = 30.0
-    accel: float = 4.0
-    brake: float = 8.0
-    drag: float = 0.0005
-    steer_rate: float = 4.0
-    yaw_tau: float = 0.0
-    lat_accel_max: float = 3.0
+    max_speed: float = 90.0
+    accel: float = 3.5
+    brake: float = 8.5
+    drag: float = 5e-4
+    grip: float = 10.0
+    grip_spread: float = 0.1
+    patch_depth: float = 0.3
+    patch_length: float = 300.0
+    steer_accel: float = 1.5
+    steer_tau: float = 0.2
+    yaw_tau: float = 0.1
     min_turn_radius: float = 6.0
+    slip_tau: float = 0.2
+    slide_yaw: float = 0.5
     car_half_width: float = 1.0
     wall_speed_factor: float = 0.6
     wall_angle_factor: float = 0.3
@@ -76,32 +117,50 @@ class EnvParams:
     stuck_angle: float = 0.8726646  # 50 deg
     beta: float = 0.025
     r_cat: float = -2.5
-    start_speed_min: float = 12.0
-    start_speed_max: float = 20.0
+    start_speed_min: float = 20.0
+    start_speed_max: float = 40.0
     start_offset: float = 1.0
     start_angle: float = 0.05
 
 
 @flax.struct.dataclass
 class CarState:
-    """Pose and controls of the car (float32 scalars).
+    """Pose, velocity and controls of the car (float32 scalars).
 
     Attributes:
       xy: [2] world position (m).
       heading: heading angle (rad, counter-clockwise from +x).
-      speed: forward speed v (m/s), >= 0.
+      speed: forward speed u along the heading (m/s), >= 0.
+      slip: lateral (sliding) velocity across the heading (m/s, + left).
+      yaw_rate: heading rate (rad/s, + counter-clockwise), lagging the steering.
       steer: steering state in [-1, 1], positive = left.
       s: arc length of the car's projection on the centreline (m).
-      yaw_rate: heading rate (rad/s, + counter-clockwise), lagging the
-        steering's demand by ``EnvParams.yaw_tau``.
+      grip: this episode's grip (m/s^2), drawn at reset, not observed.
+      patch: [2] this episode's slippery patch: centre arc length (m) and
+        depth (fraction of grip lost at its centre), drawn at reset, not observed.
     """
 
     xy: jnp.ndarray
     heading: jnp.ndarray
     speed: jnp.ndarray
+    slip: jnp.ndarray
+    yaw_rate: jnp.ndarray
     steer: jnp.ndarray
     s: jnp.ndarray
-    yaw_rate: jnp.ndarray
+    grip: jnp.ndarray
+    patch: jnp.ndarray
+
+
+def grip_at(params: EnvParams, track: track_lib.Track, car: CarState):
+    """The grip (m/s^2) under the car: the episode's grip, less in its slippery patch.
+
+    The patch (``CarState.patch``: centre arc length, depth) lowers the grip by
+    ``depth`` at its centre, with a cosine-squared profile ``patch_length`` long.
+    """
+    d = track_lib.wrap_ds(track, car.s - car.patch[0])
+    bump = jnp.where(jnp.abs(d) < 0.5 * params.patch_length,
+                     jnp.cos(jnp.pi * d / jnp.maximum(params.patch_length, 1e-6)) ** 2, 0.0)
+    return car.grip * (1.0 - car.patch[1] * bump)
 
 
 def wrap_angle(a):
@@ -110,29 +169,89 @@ def wrap_angle(a):
 
 
 def kappa_max(params: EnvParams, speed):
-    """Largest path curvature (1/m) the car can follow at ``speed``."""
-    return jnp.minimum(1.0 / params.min_turn_radius, params.lat_accel_max / jnp.maximum(speed, 1e-3) ** 2)
+    """Path curvature (1/m) that full lock asks for at ``speed``."""
+    return jnp.minimum(1.0 / params.min_turn_radius,
+                       params.steer_accel * params.grip / jnp.maximum(speed, 1e-3) ** 2)
+
+
+def _lag_gain(params: EnvParams, tau):
+    """Share of the gap a first-order lag of time constant ``tau`` closes in one step (1 if tau = 0)."""
+    return jnp.where(tau > 0, -jnp.expm1(-params.dt / jnp.maximum(tau, 1e-6)), 1.0)
 
 
 def next_steer(params: EnvParams, steer, steer_target):
-    """Steering state after one step toward ``steer_target`` (rate-limited)."""
-    max_ds = params.steer_rate * params.dt
-    return steer + jnp.clip(steer_target - steer, -max_ds, max_ds)
+    """Steering state after one step toward ``steer_target``: a servo that closes
+    ``1 - exp(-dt / steer_tau)`` of the gap per step."""
+    return steer + _lag_gain(params, params.steer_tau) * (steer_target - steer)
 
 
-def yaw_gain(params: EnvParams):
-    """Fraction of the yaw-rate demand reached in one step: 1 - exp(-dt / yaw_tau) (1 if no lag)."""
-    tau = jnp.maximum(params.yaw_tau, 1e-6)
-    return jnp.where(params.yaw_tau > 0, -jnp.expm1(-params.dt / tau), 1.0)
+def throttle_force(params: EnvParams, throttle):
+    """Longitudinal force asked of the tyres (m/s^2) for throttle +1 / 0 / -1."""
+    return jnp.where(throttle > 0, params.accel, jnp.where(throttle < 0, -params.brake, 0.0))
 
 
-def next_yaw_rate(params: EnvParams, yaw_rate, steer, v_mean, speed):
-    """Yaw rate after one step: lag toward ``v_mean * steer * kappa_max(speed)``.
+def tyre_forces(params: EnvParams, grip, speed, slip, yaw_rate, fx):
+    """The forces the tyres deliver inside the friction circle of radius ``grip``.
 
-    ``v_mean`` is the step's mean speed, ``speed`` its final speed.
+    Args:
+      params: EnvParams (``slip_tau``).
+      grip: radius of the friction circle (m/s^2).
+      speed, slip: u and the slide velocity before the step (m/s).
+      yaw_rate: the step's yaw rate r (rad/s).
+      fx: longitudinal force asked for (m/s^2).
+
+    Returns:
+      (fx, fy, demand): delivered longitudinal and lateral force and the length
+      of the demanded force vector (> grip: the tyres slide).
     """
-    demand = v_mean * steer * kappa_max(params, speed)
-    return yaw_rate + yaw_gain(params) * (demand - yaw_rate)
+    fy = speed * yaw_rate - slip / jnp.maximum(params.slip_tau, params.dt)
+    demand = jnp.sqrt(fx**2 + fy**2)
+    # Throttle: the demand vector is scaled onto the circle. Braking is served
+    # first (the wheels near lock, no ABS): the lateral force gets what is left.
+    scale = jnp.minimum(1.0, grip / jnp.maximum(demand, 1e-6))
+    fx_brake = jnp.maximum(fx, -grip)
+    lat_room = jnp.sqrt(jnp.maximum(grip**2 - fx_brake**2, 0.0))
+    braking = fx < 0
+    return (jnp.where(braking, fx_brake, fx * scale),
+            jnp.where(braking, jnp.clip(fy, -lat_room, lat_room), fy * scale), demand)
+
+
+def dynamics(params: EnvParams, car: CarState, steer_target, throttle, grip=None):
+    """One step of the car's motion, without the track (no walls, no projection).
+
+    Args:
+      params: EnvParams.
+      car: CarState before the step.
+      steer_target, throttle: the action's columns (+1 / 0 / -1); broadcastable
+        arrays are allowed (e.g. all three steer targets at once).
+      grip: friction-circle radius to use (default: the episode's ``car.grip``;
+        a driver that plans with the nominal grip passes ``params.grip``).
+
+    Returns:
+      dict: ``steer``, ``yaw_rate``, ``heading``, ``speed``, ``slip`` after the step,
+      ``dheading`` (the heading change) and ``dxy`` ([..., 2] displacement), and
+      ``demand`` (length of the demanded tyre force, m/s^2).
+    """
+    grip = car.grip if grip is None else grip
+    u, w = car.speed, car.slip
+    steer = next_steer(params, car.steer, steer_target)
+    yaw_rate = car.yaw_rate + _lag_gain(params, params.yaw_tau) * (u * steer * kappa_max(params, u) - car.yaw_rate)
+    fx, fy, demand = tyre_forces(params, grip, u, w, yaw_rate, throttle_force(params, throttle))
+    scale = jnp.minimum(1.0, grip / jnp.maximum(demand, 1e-6))
+    dh = yaw_rate * (scale + params.slide_yaw * (1.0 - scale)) * params.dt
+    # The velocity in the new heading frame, then the step's forces.
+    c, s = jnp.cos(dh), jnp.sin(dh)
+    u1, w1 = u * c + w * s, w * c - u * s
+    u2 = jnp.clip(u1 + (fx - params.drag * u1**2) * params.dt, 0.0, params.max_speed)
+    w2 = w1 + fy * params.dt
+    h0, h1 = car.heading, car.heading + dh
+
+    def world(h, fwd, lat):
+        return jnp.stack([fwd * jnp.cos(h) - lat * jnp.sin(h), fwd * jnp.sin(h) + lat * jnp.cos(h)], -1)
+
+    dxy = 0.5 * params.dt * (world(h0, u, w) + world(h1, u2, w2))
+    return {"steer": steer, "yaw_rate": yaw_rate, "heading": h1, "speed": u2, "slip": w2, "dheading": dh, "dxy": dxy,
+            "demand": demand}
 
 
 def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
@@ -150,22 +269,13 @@ def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
       ``angle`` (heading minus road direction, wrapped), ``distance`` (arc
       length travelled along the track this step, signed)).
     """
-    steer_target, throttle = ACTION_TABLE[action, 0], ACTION_TABLE[action, 1]
-    steer = next_steer(params, car.steer, steer_target)
-    acc = jnp.where(throttle > 0, params.accel, jnp.where(throttle < 0, -params.brake, 0.0))
-    acc = acc - params.drag * car.speed**2
-    speed = jnp.clip(car.speed + acc * params.dt, 0.0, params.max_speed)
-    v_mean = 0.5 * (car.speed + speed)
-    yaw_rate = next_yaw_rate(params, car.yaw_rate, steer, v_mean, speed)
-    dheading = yaw_rate * params.dt
-    h_mid = car.heading + 0.5 * dheading
-    xy = car.xy + v_mean * params.dt * jnp.stack([jnp.cos(h_mid), jnp.sin(h_mid)])
-    heading = car.heading + dheading
+    d = dynamics(params, car, ACTION_TABLE[action, 0], ACTION_TABLE[action, 1], grip_at(params, track, car))
+    xy, heading, speed, slip = car.xy + d["dxy"], d["heading"], d["speed"], d["slip"]
 
     s, p, road_angle = track_lib.project_local(track, xy, car.s)
     p_max = track.wall_offset - params.car_half_width
     hit = jnp.abs(p) > p_max
-    # On a hit: back inside the wall, slowed, turned toward the road direction.
+    # On a hit: back inside the wall, slowed, turned toward the road direction, slide stopped.
     p_in = jnp.clip(p, -p_max, p_max)
     xy_wall, road_angle_w = track_lib.point_at(track, s, p_in)
     xy = jnp.where(hit, xy_wall, xy)
@@ -173,10 +283,12 @@ def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
     heading = jnp.where(hit, road_angle_w + angle * params.wall_angle_factor, heading)
     angle = jnp.where(hit, wrap_angle(heading - road_angle_w), angle)
     speed = jnp.where(hit, speed * params.wall_speed_factor, speed)
+    slip = jnp.where(hit, 0.0, slip)
+    yaw_rate = jnp.where(hit, 0.0, d["yaw_rate"])
     p = jnp.where(hit, p_in, p)
-    yaw_rate = jnp.where(hit, 0.0, yaw_rate)
 
-    new = CarState(xy=xy, heading=wrap_angle(heading), speed=speed, steer=steer, s=s, yaw_rate=yaw_rate)
+    new = CarState(xy=xy, heading=wrap_angle(heading), speed=speed, slip=slip, yaw_rate=yaw_rate,
+                   steer=d["steer"], s=s, grip=car.grip, patch=car.patch)
     info = {
         "damage": hit.astype(jnp.float32),
         "p": p,

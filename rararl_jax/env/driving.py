@@ -10,15 +10,16 @@ eq. (1) and the metrics of eqs. (2)-(3) are reported:
     pure_progress  = beta v (cos a - |sin a|) (1-st)(1-da)                   (3)
     catastrophe    = r_cat C
 
-with v in m/s, so beta v = 0.75 at the 30 m/s speed limit (well below
-|r_cat| = 2.5). The paper writes 2p/w; |p| is used so the penalty is symmetric.
+with v the forward speed in m/s, so beta v is about 1.25 in a 50 m/s turn and
+1.9-2.0 at 75-80 m/s on a straight, close to but below |r_cat| = 2.5. The
+paper writes 2p/w; |p| is used so the penalty is symmetric.
 
 Episodes end by truncation at ``max_steps`` or by termination after
 ``stuck_limit`` consecutive stuck steps; a crash (damage) does not end them.
 
 Observations: ``pixels`` uint8 [84, 84, 12], the last four RGB frames oldest
 first (the first frame repeated after a reset; the stack is ``state.obs``
-itself, not duplicated in the pipeline state); ``state`` float32 [11] (layout
+itself, not duplicated in the pipeline state); ``state`` float32 [12] (layout
 in :data:`STATE_OBS_LAYOUT`).
 """
 
@@ -67,6 +68,7 @@ STATE_OBS_LAYOUT = (
     "cos(angle to road)",
     "2 p / w (lateral offset, + left)",
     "steering state in [-1, 1] (+ left)",
+    "slide velocity / 10 m/s (+ left)",
     "100 * curvature at s + 0 m",
     "100 * curvature at s + 25 m",
     "100 * curvature at s + 50 m",
@@ -86,7 +88,7 @@ class EnvState:
     """The project's pipeline state (in ``brax State.pipeline_state``).
 
     Attributes:
-      car: CarState (xy, heading, speed, steer, s, yaw_rate).
+      car: CarState (xy, heading, speed, slip, yaw_rate, steer, s, grip).
       offset: lateral offset p of the car (m, + left).
       angle: heading minus road direction (rad).
       step: int32 steps taken in this episode.
@@ -140,7 +142,7 @@ class DrivingEnv(brax_base.Env):
 
     Args:
       track: track name, one of ``TRACK_NAMES``.
-      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [11]).
+      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [12]).
       view: camera for pixels and ``render``: "first_person" or "top_down".
       max_steps: episode length limit (truncation).
       stuck_limit: consecutive stuck steps that end an episode (termination).
@@ -151,7 +153,7 @@ class DrivingEnv(brax_base.Env):
 
     def __init__(self, track: str = "michigan", obs_type: str = "pixels", view: str = "first_person",
                  max_steps: int = 1000, stuck_limit: int = 50, params: car_lib.EnvParams | None = None,
-                 width: float = 12.0, wall_margin: float = 2.0):
+                 width: float = 10.0, wall_margin: float = 1.0):
         if obs_type not in OBS_TYPES:
             raise ValueError(f"unknown obs_type {obs_type!r}; allowed: {', '.join(OBS_TYPES)}")
         if view not in render_lib.VIEWS:
@@ -174,7 +176,7 @@ class DrivingEnv(brax_base.Env):
 
     @property
     def observation_size(self):
-        """(84, 84, 12) for pixels, 11 for state."""
+        """(84, 84, 12) for pixels, 12 for state."""
         if self.obs_type == "pixels":
             return (render_lib.IMAGE_SIZE, render_lib.IMAGE_SIZE, 12)
         return STATE_OBS_SIZE
@@ -194,13 +196,13 @@ class DrivingEnv(brax_base.Env):
         return self.renderer.render(view or self.view, env_state.car.xy, env_state.car.heading)
 
     def _state_obs(self, es: EnvState):
-        """float32 [11] state observation (layout: STATE_OBS_LAYOUT)."""
+        """float32 [12] state observation (layout: STATE_OBS_LAYOUT)."""
         t, p = self.track, self.params
         wall = t.wall_offset
         curv = track_lib.curvature_at(t, es.car.s + self._lookahead) * 100.0
         head = jnp.stack([
             es.car.speed / p.max_speed, jnp.sin(es.angle), jnp.cos(es.angle),
-            2.0 * es.offset / t.width, es.car.steer,
+            2.0 * es.offset / t.width, es.car.steer, es.car.slip / 10.0,
         ])
         walls = jnp.stack([(wall - es.offset) / wall, (wall + es.offset) / wall])
         return jnp.concatenate([head, curv, walls]).astype(jnp.float32)
@@ -212,7 +214,7 @@ class DrivingEnv(brax_base.Env):
 
     def frame(self, state: brax_base.State):
         """The newest frame of ``state.obs``: uint8 [84, 84, 3] for pixels (the
-        last three channels of the stack), the float32 [11] vector for state."""
+        last three channels of the stack), the float32 [12] vector for state."""
         if self.obs_type == "pixels":
             return state.obs[..., -3:]
         return state.obs
@@ -237,17 +239,21 @@ class DrivingEnv(brax_base.Env):
         return _stack_pusher(r)(stack, idx, jnp.asarray(do_reset, bool))
 
     def _random_start(self, key) -> EnvState:
-        """Random start: uniform s, near the centre, nearly aligned, moderate speed."""
+        """Random start: uniform s, near the centre, nearly aligned, moderate speed; the episode's grip."""
         p, t = self.params, self.track
-        k_s, k_p, k_a, k_v = jax.random.split(key, 4)
+        k_s, k_p, k_a, k_v, k_g, k_w, k_d = jax.random.split(key, 7)
         s = jax.random.uniform(k_s, (), minval=0.0, maxval=t.length)
         off = jax.random.uniform(k_p, (), minval=-p.start_offset, maxval=p.start_offset)
         ang = jax.random.uniform(k_a, (), minval=-p.start_angle, maxval=p.start_angle)
         v = jax.random.uniform(k_v, (), minval=p.start_speed_min, maxval=p.start_speed_max)
         xy, road = track_lib.point_at(t, s, off)
         s, off, road = track_lib.project_local(t, xy, s)
-        car = car_lib.CarState(xy=xy, heading=car_lib.wrap_angle(road + ang), speed=v,
-                               steer=jnp.float32(0.0), s=s, yaw_rate=jnp.float32(0.0))
+        grip = p.grip * (1.0 + p.grip_spread * jax.random.uniform(k_g, (), minval=-1.0, maxval=1.0))
+        zero = jnp.float32(0.0)
+        car = car_lib.CarState(xy=xy, heading=car_lib.wrap_angle(road + ang), speed=v, slip=zero,
+                               yaw_rate=zero, steer=zero, s=s, grip=grip,
+                               patch=jnp.stack([jax.random.uniform(k_w, (), maxval=t.length),
+                                                p.patch_depth * jax.random.uniform(k_d, ())]))
         return EnvState(car=car, offset=off, angle=ang, step=jnp.int32(0), stuck_count=jnp.int32(0))
 
     def _zero_metrics(self):

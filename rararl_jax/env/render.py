@@ -47,13 +47,14 @@ _PALETTE_TOP = _PALETTE.copy()
 _PALETTE_TOP[WALL_A] = _PALETTE_TOP[WALL_B] = [55, 55, 60]
 
 
-def build_class_grid(track: track_lib.Track, cell: float = 0.5, kerb: float = 1.0):
+def build_class_grid(track: track_lib.Track, cell: float = 0.5, kerb: float | None = None):
     """Rasterise a track into a world grid of colour classes (NumPy, once).
 
     Args:
       track: the Track.
       cell: grid cell size (metres).
-      kerb: kerb width outside each road edge (metres).
+      kerb: kerb width outside each road edge (metres; default half the wall
+        margin, the other half is grass).
 
     Returns:
       (grid [GY, GX] uint8 classes, origin [2] float (world xy of cell (0, 0)'s
@@ -64,6 +65,7 @@ def build_class_grid(track: track_lib.Track, cell: float = 0.5, kerb: float = 1.
     ds = float(track.ds)
     half_w = 0.5 * float(track.width)
     wall = half_w + float(track.wall_margin)
+    kerb = 0.5 * float(track.wall_margin) if kerb is None else kerb
     pad = wall + 4 * cell
     lo = pts.min(0) - pad
     hi = pts.max(0) + pad

@@ -1,4 +1,4 @@
-"""Scripted policies usable inside jit: a competent driver, a wall-seeking perturber, random.
+"""Scripted policies usable inside jit: a limit driver, a wall-seeking perturber, random.
 
 All share the signature ``policy(key, env_state, env) -> int32 action`` with
 ``env_state`` the :class:`~rararl_jax.env.driving.EnvState` of one env (vmap
@@ -14,7 +14,11 @@ from rararl_jax.env import car as car_lib
 from rararl_jax.env import track as track_lib
 
 # Distances ahead (m) where the driver checks the curvature for its speed.
-_SPEED_LOOKAHEAD = jnp.arange(0.0, 160.0, 10.0)
+_SPEED_LOOKAHEAD = jnp.arange(0.0, 400.0, 5.0)
+_STEER_TARGETS = jnp.array([1.0, 0.0, -1.0])
+
+#: The scripted limit driver's default pace (share of the nominal limit speed in turns).
+LIMIT_PACE = 0.98
 
 
 def _action(steer_col, throttle_row):
@@ -23,28 +27,56 @@ def _action(steer_col, throttle_row):
     return (3 * throttle_row + steer_col).astype(jnp.int32)
 
 
-def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.95, brake_frac: float = 0.5,
-                    preview_time: float = 0.3, settle_time: float = 0.5):
-    """Centreline-tracking driver with curvature-based speed control.
+def _sigma(params, offset, speed, slip, angle, preview_time, road_curvature):
+    """Predicted lateral offset: ``preview_time`` of travel along the heading, what
+    the slide adds before spare grip removes it (``slip_tau``), and how far the
+    road bends away meanwhile (``road_curvature`` over the previewed distance)."""
+    ahead = preview_time * speed
+    return (offset + ahead * jnp.sin(angle) + params.slip_tau * slip * jnp.cos(angle)
+            - 0.5 * road_curvature * ahead**2)
 
-    Steering (sliding-surface control): ``sigma = p + preview_time * v * sin(angle)``
-    is the lateral offset predicted ``preview_time`` seconds ahead. Of the three
-    steer targets (left, straight, right) it picks the one whose predicted next
-    ``sigma`` (rate-limited steering, ``yaw_tau`` lag, the road's curvature) is
-    closest to ``sigma * exp(-dt / settle_time)``, i.e. it steers ``sigma`` to 0
-    with time constant ``settle_time``.
-    Speed: the target is the lowest of ``sqrt(lat_accel_frac * a_lat_max / |k|)``
-    over the next 150 m, relaxed by the braking distance; it drives as fast as
-    that allows, up to ``max_speed``. With the default 0.95 it takes grip-limited
-    turns at 95% of the grip, as fast as it safely can on its own; the 5% left
-    over is what a perturbation that keeps pushing the car wide exploits.
+
+def target_speed(env, env_state, pace: float, brake_frac: float = 0.9):
+    """The driver's speed target (m/s): the braking envelope of the curves ahead.
+
+    ``v_turn(d) = pace * sqrt(grip / |k(s + d)|)`` is ``pace`` times the
+    fastest a turn at distance ``d`` can be taken with the nominal grip; the
+    target is the lowest ``sqrt(v_turn(d)^2 + 2 b d)`` over the next 400 m,
+    with ``b = brake_frac * pace^2 * brake`` the deceleration planned for.
+    """
+    p, car = env.params, env_state.car
+    k = jnp.abs(track_lib.curvature_at(env.track, car.s + _SPEED_LOOKAHEAD))
+    share = pace**2  # of the grip
+    v_turn2 = share * p.grip / jnp.maximum(k, 1e-6)
+    decel = brake_frac * share * p.brake
+    # One control step of latency: the braking starts a step's travel later.
+    room = jnp.maximum(_SPEED_LOOKAHEAD - car.speed * p.dt, 0.0)
+    return jnp.minimum(p.max_speed, jnp.sqrt(jnp.min(v_turn2 + 2.0 * decel * room)))
+
+
+def scripted_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: float = 0.9,
+                    preview_time: float = 0.3, settle_time: float = 0.5):
+    """A limit driver: braking points from the curves ahead, centreline tracking.
+
+    Speed: :func:`target_speed`, ``pace`` times the limit speed of the
+    *nominal* grip (the episode's actual grip is unknown to it): accelerate
+    below the target, brake above it, coast near it. ``pace`` is the
+    aggressiveness knob: 1.0 takes every turn at the nominal limit speed, 0.8
+    at 80% of it (64% of the grip).
+    Steering (sliding-surface control): ``sigma = p + preview_time * v_lat`` is
+    the lateral offset predicted ``preview_time`` seconds ahead (``v_lat`` the
+    velocity across the road, slide included). Of the three steer targets it
+    picks the one whose predicted next ``sigma`` (one step of the car's
+    dynamics with the nominal grip, the chosen throttle and the road's
+    curvature) is closest to ``sigma * exp(-dt / settle_time)``.
 
     Args:
       key: unused (the driver is deterministic); kept for the common signature.
       env_state: EnvState of one env.
       env: the DrivingEnv.
-      lat_accel_frac: fraction of the grip limit used in turns.
-      brake_frac: fraction of the braking deceleration assumed for planning.
+      pace: share of the nominal limit speed in turns (``pace^2`` of the grip,
+        also used when planning braking).
+      brake_frac: share of that braking force assumed when planning braking points.
       preview_time: seconds of travel over which the offset is predicted.
       settle_time: time constant (s) with which the predicted offset is steered to 0.
 
@@ -54,21 +86,73 @@ def scripted_driver(key, env_state, env, lat_accel_frac: float = 0.95, brake_fra
     del key
     p, t, car = env.params, env.track, env_state.car
     v = car.speed
-    v_lat = v * jnp.sin(env_state.angle)
-    sigma = env_state.offset + preview_time * v_lat
-    nxt = car_lib.next_steer(p, car.steer, jnp.array([1.0, 0.0, -1.0]))
-    yaw_next = car_lib.next_yaw_rate(p, car.yaw_rate, nxt, v, v)
-    k_ahead = track_lib.curvature_at(t, car.s + _SPEED_LOOKAHEAD)  # [0] is the curvature here
-    dangle = yaw_next - v * k_ahead[0]
-    sigma_next = sigma + p.dt * (v_lat + preview_time * v * jnp.cos(env_state.angle) * dangle)
-    steer_col = jnp.argmin(jnp.abs(sigma_next - sigma * jnp.exp(-p.dt / settle_time)))
+    v_target = target_speed(env, env_state, pace, brake_frac)
+    # Friction circle (nominal grip): throttle only where the turn leaves room
+    # for it (pulsed at the limit: one step may ask for 10% more), brake on the
+    # straight before a turn, or in it only when far too fast.
+    lat = v**2 * jnp.abs(track_lib.curvature_at(t, car.s + v * p.dt)) + jnp.abs(car.slip) / p.slip_tau
+    can_accel = jnp.hypot(p.accel, lat) <= 1.1 * p.grip
+    can_brake = (jnp.hypot(p.brake, lat) <= p.grip) | (v > v_target + 3.0)
+    row = jnp.where((v < v_target - 0.5) & can_accel, 0, jnp.where((v > v_target) & can_brake, 2, 1))
+    throttle = jnp.array([1.0, 0.0, -1.0])[row]
 
-    k_ahead = jnp.abs(k_ahead)
-    v_safe = jnp.sqrt(lat_accel_frac * p.lat_accel_max / jnp.maximum(k_ahead, 1e-6))
-    v_allow = jnp.sqrt(v_safe**2 + 2.0 * brake_frac * p.brake * _SPEED_LOOKAHEAD)
-    v_target = jnp.minimum(p.max_speed, jnp.min(v_allow))
-    row = jnp.where(v < v_target - 0.3, 0, jnp.where(v > v_target + 1.0, 2, 1))
+    angle = env_state.angle
+    k_here = track_lib.curvature_at(t, car.s)
+    # Turn-in: how much more the road bends half a preview ahead (1.5x, to steer in early).
+    k_ahead = 1.5 * (track_lib.curvature_at(t, car.s + 0.5 * preview_time * v) - k_here)
+    sigma = _sigma(p, env_state.offset, v, car.slip, angle, preview_time, k_ahead)
+    nxt = car_lib.dynamics(p, car, _STEER_TARGETS, throttle, grip=p.grip)
+    angle_next = angle + nxt["dheading"] - k_here * v * p.dt
+    v_lat = v * jnp.sin(angle) + car.slip * jnp.cos(angle)
+    v_lat_next = nxt["speed"] * jnp.sin(angle_next) + nxt["slip"] * jnp.cos(angle_next)
+    p_next = env_state.offset + 0.5 * p.dt * (v_lat + v_lat_next)
+    sigma_next = _sigma(p, p_next, nxt["speed"], nxt["slip"], angle_next, preview_time, k_ahead)
+    steer_col = jnp.argmin(jnp.abs(sigma_next - sigma * jnp.exp(-p.dt / settle_time)))
     return _action(steer_col, row)
+
+
+#: Reflex defences of :func:`defended_driver`, by code.
+REFLEXES = ("none", "brake", "lift", "steer", "slow")
+
+
+def _lateral_velocity(env_state):
+    """Velocity across the road (m/s, + left), slide included."""
+    car = env_state.car
+    return car.speed * jnp.sin(env_state.angle) + car.slip * jnp.cos(env_state.angle)
+
+
+def pushed_wide(env, env_state, preview_time: float = 0.3):
+    """How far (m) the car is, ``preview_time`` ahead, toward the outer wall of the
+    turn it is in (toward the nearer wall on a straight); negative when inside."""
+    k = track_lib.curvature_at(env.track, env_state.car.s)
+    outward = jnp.where(jnp.abs(k) > 1e-4, -jnp.sign(k), jnp.where(env_state.offset >= 0, 1.0, -1.0))
+    return outward * (env_state.offset + preview_time * _lateral_velocity(env_state))
+
+
+def defended_driver(key, env_state, env, pace: float = LIMIT_PACE, reflex=0, threshold=1.0,
+                    slow_pace: float = 0.9):
+    """:func:`scripted_driver` with a reflex when pushed wide (the premise's defences).
+
+    When :func:`pushed_wide` exceeds ``threshold`` metres the reflex (a code into
+    :data:`REFLEXES`, traced ok) overrides the driver: ``brake`` brakes (keeping
+    its steering), ``lift`` never accelerates, ``steer`` steers fully toward the
+    inside without throttle, ``slow`` drives at ``slow_pace`` instead of ``pace``.
+    ``none`` is the plain driver.
+    """
+    a = scripted_driver(key, env_state, env, pace=pace)
+    slow = scripted_driver(key, env_state, env, pace=slow_pace)
+    pushed = pushed_wide(env, env_state) > threshold
+    col, row = a % 3, a // 3
+    k = track_lib.curvature_at(env.track, env_state.car.s)
+    inside_col = jnp.where(k >= 0, 0, 2)  # left (0) in a left turn
+    options = jnp.stack([
+        a,
+        _action(col, jnp.int32(2)),
+        _action(col, jnp.where(row == 0, 1, row)),
+        _action(inside_col, jnp.where(row == 0, 1, row)),
+        slow,
+    ])
+    return jnp.where(pushed, options[reflex], a).astype(jnp.int32)
 
 
 def wall_seeker(key, env_state, env):
@@ -80,12 +164,11 @@ def wall_seeker(key, env_state, env):
       env: the DrivingEnv.
 
     Returns:
-      int32 action: 0 (left+accel) when the car is left of the centre
-      (p >= 0), else 2 (right+accel).
+      int32 action: 0 (left+accel) when the car will be left of the centre in
+      1 s (``p + v_lat * 1 s >= 0``), else 2 (right+accel).
     """
     del key, env
-    p_pred = env_state.offset + env_state.car.speed * jnp.sin(env_state.angle) * 1.0
-    return jnp.where(p_pred >= 0, 0, 2).astype(jnp.int32)
+    return jnp.where(env_state.offset + _lateral_velocity(env_state) * 1.0 >= 0, 0, 2).astype(jnp.int32)
 
 
 def random_policy(key, env_state, env):

@@ -195,7 +195,7 @@ def track_geometry(name: str, spacing: float = 2.0):
     }
 
 
-def get_track(name: str = "michigan", width: float = 12.0, wall_margin: float = 2.0) -> Track:
+def get_track(name: str = "michigan", width: float = 10.0, wall_margin: float = 1.0) -> Track:
     """Build a built-in :class:`Track` by name.
 
     Args:

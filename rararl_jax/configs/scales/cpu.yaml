@@ -3,7 +3,7 @@
 env:
   obs_type: state
   num_envs: 16
-  max_steps: 500
+  max_steps: 1000
 protagonist:
   mlp_features: [128, 128]
   hidden: 256
@@ -23,4 +23,4 @@ train:
   snapshot_every: 20000
 eval:
   episodes: 8
-  max_steps: 500
+  max_steps: 1000

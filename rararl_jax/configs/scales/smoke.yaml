@@ -3,7 +3,7 @@
 env:
   obs_type: state
   num_envs: 4
-  max_steps: 60
+  max_steps: 60  # smoke: seconds-long test runs, so episodes must end inside them
 protagonist:
   mlp_features: [16]
   hidden: 16
@@ -24,4 +24,4 @@ train:
   snapshot_every: 160
 eval:
   episodes: 2
-  max_steps: 60
+  max_steps: 60  # smoke: seconds-long test runs, so episodes must end inside them
