@@ -16,12 +16,16 @@ against: the same algorithm and sizes as one ``make_train(config)`` iteration
   ``rararl_jax.agent.replay`` (own steps only, span ends at the next own
   action or at an episode end, termination cuts, truncation bootstraps, no
   overwritten frames); uniform over valid slots, with replacement, found by
-  rejection sampling among the agent's own slots;
+  rejection sampling among the agent's own slots. (This is the layout
+  ``rararl_jax`` had before each agent got its own ring of
+  ``replay_capacity`` transitions: one ring of ``replay_capacity`` steps
+  shared by both agents; kept as the speed reference it was measured as);
 * torch ensemble Q-networks (Nature-DQN torso in channels_last, or the MLP
   torso, then Dense ``hidden`` and one Dense(k * 9) for the k heads) for the
   protagonist and the adversary; acting under ``torch.no_grad`` on the
   episode's drawn head, protagonist Q - lambda Var, adversary Q + lambda Var,
-  epsilon-greedy with the same linear schedules (the adversary's shifted by xi);
+  epsilon-greedy with the same linear schedules (the adversary's on its own
+  clock from xi, ``train.adversary_eps_begin/finish``);
 * each iteration, when due, ``max(1, N // train_every)`` batch updates per
   learning agent (Poisson(rate) [B, k] counts times a random subset of
   ``heads_per_update`` heads, Huber TD loss with per-head targets normalised
@@ -231,8 +235,9 @@ class TorchAgent:
         self.tgt.load_state_dict(self.net.state_dict())
 
 
-def _linear_eps(step, t) -> float:
-    frac = min(max((step - t.eps_begin) / max(t.eps_finish - t.eps_begin, 1), 0.0), 1.0)
+def _linear_eps(step, t, prefix: str = "") -> float:
+    begin, finish = getattr(t, f"{prefix}eps_begin"), getattr(t, f"{prefix}eps_finish")
+    frac = min(max((step - begin) / max(finish - begin, 1), 0.0), 1.0)
     return t.eps_start + frac * (t.eps_end - t.eps_start)
 
 
@@ -299,7 +304,7 @@ class TorchTrainer:
         actor = self._actor()
         if actor == ADVERSARY:
             actions = self.adv.act(self._obs_tensor(), self.heads[:, 1],
-                                   _linear_eps(self.env_steps - cfg.schedule.xi, t), rng)
+                                   _linear_eps(self.env_steps - cfg.schedule.xi, t, "adversary_"), rng)
         else:
             actions = self.prot.act(self._obs_tensor(), self.heads[:, 0],
                                     _linear_eps(self.env_steps, t), rng)

@@ -28,7 +28,7 @@ from rararl_jax import rollout, schedule
 from rararl_jax.agent import dqn, ensemble, replay as replay_lib
 from rararl_jax.agent.network import EnsembleQNetwork
 from rararl_jax.config import AgentConfig, Config, ConfigError
-from rararl_jax.env import NUM_ACTIONS, DrivingEnv, make_env
+from rararl_jax.env import NUM_ACTIONS, DrivingEnv, make_env, scripted_driver
 
 Array = jax.Array
 
@@ -104,24 +104,33 @@ def learner_spec(config: Config, actor_id: int) -> AgentSpec:
     name = schedule.ACTOR_NAMES[actor_id]
     agent = getattr(config, name)
     t = config.train
-    offset = config.schedule.xi if actor_id == schedule.ADVERSARY else 0  # the adversary's first turn
+    if actor_id == schedule.ADVERSARY:  # its own clock: env steps since its first turn, xi
+        epsilon = schedule.Epsilon(t.eps_start, t.eps_end, t.adversary_eps_begin, t.adversary_eps_finish,
+                                   config.schedule.xi)
+    else:
+        epsilon = schedule.Epsilon(t.eps_start, t.eps_end, t.eps_begin, t.eps_finish)
     return AgentSpec(
         name=name, actor_id=actor_id,
         risk_sign=ensemble.RISK_SEEKING if actor_id == schedule.ADVERSARY else ensemble.RISK_AVERSE,
         config=agent, network=build_network(agent, config.env.obs_type),
         optimizer=dqn.make_optimizer(agent.learning_rate),
-        epsilon=schedule.Epsilon(t.eps_start, t.eps_end, t.eps_begin, t.eps_finish, offset),
+        epsilon=epsilon,
     )
 
 
 def agents(config: Config) -> Agents:
-    """The config's protagonist (learning) and perturber: a learning adversary, the random one, or None."""
+    """The config's protagonist (learning, or the fixed scripted driver) and perturber (a learning
+    adversary, the random one, or None)."""
     perturber = {
         "none": None,
         "random": AgentSpec("random", schedule.RANDOM, policy=rollout.random_actor()),
         "adversary": learner_spec(config, schedule.ADVERSARY),
     }[config.schedule.perturbation]
-    return Agents(learner_spec(config, schedule.PROTAGONIST), perturber)
+    if config.learns_protagonist:
+        protagonist = learner_spec(config, schedule.PROTAGONIST)
+    else:
+        protagonist = fixed_spec(schedule.PROTAGONIST, rollout.scripted_actor(scripted_driver, build_env(config)))
+    return Agents(protagonist, perturber)
 
 
 def fixed_spec(actor_id: int, policy: rollout.Actor) -> AgentSpec:
@@ -146,17 +155,40 @@ def default_hparams(config: Config, specs: Agents | None = None) -> dict[str, Ag
     return {a.name: AgentHParams(f(a.config.risk_lambda), f(a.config.mask_rate)) for a in specs.learners}
 
 
-def build_replay(config: Config, env: Any) -> replay_lib.Replay:
-    """The replay for ``config``'s envs: one frame per env step, stacks and spans at sample time."""
+def own_share(config: Config, actor_id: int) -> float:
+    """The share of env steps on which ``actor_id`` acts once perturbations run (schedule Xi)."""
+    m, n = config.schedule.m, config.schedule.n
+    if actor_id == schedule.PROTAGONIST:
+        return m / (m + n) if config.perturbs else 1.0
+    return n / (m + n)
+
+
+def frame_slots(config: Config, specs: Agents | None = None, stack: int = 1) -> int:
+    """Frame-ring slots per env: ``train.frame_capacity // num_envs``, or (0) as many as the learning
+    agent that acts least needs to keep its whole ``replay_capacity`` (``replay.frames_needed``)."""
+    n = config.env.num_envs
+    if config.train.frame_capacity:
+        return config.train.frame_capacity // n
+    specs = agents(config) if specs is None else specs
+    return max(replay_lib.frames_needed(config.train.replay_capacity, own_share(config, a.actor_id), n,
+                                        config.horizon, stack) for a in specs.learners)
+
+
+def build_replay(config: Config, env: Any, specs: Agents | None = None) -> replay_lib.Replay:
+    """The replay for ``config``'s envs and learning agents: a shared frame ring (one frame per env
+    step, stacks at sample time) and a ring of ``replay_capacity`` transitions per learning agent."""
+    specs = agents(config) if specs is None else specs
     probe = jax.eval_shape(env.reset, jax.random.key(0))
     frame_spec = jax.eval_shape(env.frame, probe)
-    pixels = config.env.obs_type == "pixels"
+    stack = probe.obs.shape[-1] // frame_spec.shape[-1] if config.env.obs_type == "pixels" else 1
     return replay_lib.make_replay(
         num_envs=config.env.num_envs,
+        frame_slots=frame_slots(config, specs, stack),
         capacity=config.train.replay_capacity,
+        agents=tuple(a.actor_id for a in specs.learners),
         frame_shape=tuple(frame_spec.shape),
         frame_dtype=frame_spec.dtype,
-        stack=probe.obs.shape[-1] // frame_spec.shape[-1] if pixels else 1,
+        stack=stack,
         horizon=config.horizon,
         gamma=config.train.gamma,
         batch_size=config.train.batch_size,

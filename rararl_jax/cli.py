@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from rararl_jax.checkpoint import CheckpointError
-from rararl_jax.config import CONFIG_NAMES, SCALE_NAMES, ConfigError, load_config
+from rararl_jax.config import CONFIG_NAMES, REFERENCE_CONFIGS, SCALE_NAMES, ConfigError, load_config
 from rararl_jax.rundir import RunError
 
 EXIT_ERROR = 2
@@ -41,7 +41,8 @@ def train_parser() -> argparse.ArgumentParser:
         prog="python -m rararl_jax.train",
         description="Train a RARARL configuration (protagonist and, where configured, adversary).",
     )
-    p.add_argument("--config", default=None, help=f"one of: {', '.join(CONFIG_NAMES)}")
+    p.add_argument("--config", default=None, help=f"one of: {', '.join(CONFIG_NAMES)}; or the reference "
+                   f"{', '.join(REFERENCE_CONFIGS)} (an adversary trained against the scripted driver)")
     p.add_argument("--scale", default="cpu", help=f"size preset: {', '.join(SCALE_NAMES)} (default cpu)")
     p.add_argument("--seeds", type=int, default=1, help="number of seeds, vmapped (default 1)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the config's, 0)")
@@ -70,7 +71,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             result = run(config, args.out, resume=True, max_chunks=args.max_chunks)
         else:
             if args.config is None:
-                raise ConfigError(f"--config is required; one of: {', '.join(CONFIG_NAMES)}")
+                raise ConfigError(f"--config is required; one of: {', '.join(CONFIG_NAMES + REFERENCE_CONFIGS)}")
             config = load_config(args.config, args.scale, args.overrides, seed=args.seed)
             out = args.out or str(Path("runs") / f"{config.name}-{config.scale}")
             result = run(config, out, num_seeds=args.seeds, max_chunks=args.max_chunks)

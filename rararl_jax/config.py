@@ -5,9 +5,11 @@ A run is described by one :class:`Config`, built in three layers:
 1. the dataclass defaults below, which are the paper's hyperparameters
    (Pan et al. 2019, Sec. V-B);
 2. ``configs/NAME.yaml``: one of the six algorithm configurations
-   (``dqn`` ... ``bsdqnadvriskaverse``), which set algorithm fields only;
-3. ``configs/scales/SCALE.yaml``: a scale preset (``paper``, ``cpu``,
-   ``smoke``) that changes sizes only (step counts, number of envs, replay
+   (``dqn`` ... ``bsdqnadvriskaverse``) or a reference configuration
+   (``advscripted``: an adversary trained against the scripted driver), which
+   set algorithm fields only;
+3. ``configs/scales/SCALE.yaml``: a scale preset (``paper``, ``paper_state``,
+   ``cpu``, ``smoke``) that changes sizes only (step counts, number of envs, replay
    size, observation type, network width), never the algorithm;
 
 and finally ``--set section.key=value`` overrides. Every layer is validated
@@ -36,7 +38,9 @@ CONFIG_NAMES = (
     "bsdqnadv",
     "bsdqnadvriskaverse",
 )
-SCALE_NAMES = ("paper", "cpu", "smoke")
+#: Reference configurations: trained like the six, but not the paper's (e.g. an adversary against the scripted driver).
+REFERENCE_CONFIGS = ("advscripted",)
+SCALE_NAMES = ("paper", "paper_state", "cpu", "smoke")
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -50,6 +54,7 @@ _CHOICES = {
     "env.obs_type": ("pixels", "state"),
     "env.view": ("first_person", "top_down"),
     "schedule.perturbation": ("none", "random", "adversary"),
+    "schedule.protagonist": ("learned", "scripted"),
 }
 
 
@@ -95,6 +100,9 @@ class ScheduleConfig:
 
     perturbation: str = "none"
     """Who takes the perturbation turns: ``none``, ``random`` or ``adversary`` (learned)."""
+    protagonist: str = "learned"
+    """Who takes the protagonist's turns: ``learned`` (an ensemble DQN) or ``scripted`` (the fixed
+    scripted limit driver, ``rararl_jax.env.scripted_driver``, which never learns)."""
     xi: int = 550_000
     """Env steps during which only the protagonist acts."""
     m: int = 10
@@ -112,7 +120,11 @@ class TrainConfig:
     batch_size: int = 32
     gamma: float = 0.99
     replay_capacity: int = 100_000
-    """Replay size in env steps (shared frame ring; each agent samples its own steps)."""
+    """Transitions held per learning agent (each agent's own; the paper's 100k per DQN)."""
+    frame_capacity: int = 0
+    """Frames held in the shared frame ring, summed over envs; 0: as many as every agent's
+    ``replay_capacity`` transitions need (``build.frame_slots``). A smaller ring caps how many of
+    its transitions an agent can sample (never a transition whose frames are gone)."""
     learning_starts: int = 10_000
     """Env steps before the first update."""
     train_every: int = 4
@@ -122,9 +134,13 @@ class TrainConfig:
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_begin: int = 10_000
-    """Env step at which epsilon starts to decay (the adversary's schedule starts at xi)."""
+    """Env step at which the protagonist's epsilon starts to decay."""
     eps_finish: int = 500_000
-    """Env step at which epsilon reaches eps_end (shifted by xi for the adversary)."""
+    """Env step at which the protagonist's epsilon reaches eps_end."""
+    adversary_eps_begin: int = 10_000
+    """The adversary's eps_begin, on its own clock: env steps since its first turn (xi)."""
+    adversary_eps_finish: int = 500_000
+    """The adversary's eps_finish on its own clock; xi + this must be <= total_steps."""
     chunk_steps: int = 20_000
     """Env steps per jitted ``train_chunk`` call (one progress line and checkpoint per chunk)."""
     snapshot_every: int = 50_000
@@ -167,6 +183,11 @@ class Config:
     def learns_adversary(self) -> bool:
         """True when a learned adversary takes the perturbation turns."""
         return self.schedule.perturbation == "adversary"
+
+    @property
+    def learns_protagonist(self) -> bool:
+        """True when the protagonist is a learning ensemble DQN (not the scripted driver)."""
+        return self.schedule.protagonist == "learned"
 
     @property
     def perturbs(self) -> bool:
@@ -216,8 +237,11 @@ SCALE_KEYS = frozenset(
         "train.replay_capacity",
         "train.learning_starts",
         "train.target_period",
+        "train.frame_capacity",
         "train.eps_begin",
         "train.eps_finish",
+        "train.adversary_eps_begin",
+        "train.adversary_eps_finish",
         "train.chunk_steps",
         "train.snapshot_every",
         "train.checkpoint_every",
@@ -367,6 +391,8 @@ def validate(config: Config) -> Config:
         "schedule.n": config.schedule.n,
         "train.learning_starts": config.train.learning_starts,
         "train.eps_begin": config.train.eps_begin,
+        "train.adversary_eps_begin": config.train.adversary_eps_begin,
+        "train.frame_capacity": config.train.frame_capacity,
         "train.checkpoint_every": config.train.checkpoint_every,
     }
     for key, value in nonneg.items():
@@ -380,26 +406,41 @@ def validate(config: Config) -> Config:
         value = getattr(config.train, key)
         if not 0.0 <= value <= 1.0:
             raise ConfigError(f"config key 'train.{key}' must be in [0, 1]; got {value}")
-    if config.train.eps_finish <= config.train.eps_begin:
-        raise ConfigError(
-            f"config key 'train.eps_finish' must be > train.eps_begin ({config.train.eps_begin}); "
-            f"got {config.train.eps_finish}"
-        )
+    for prefix in ("", "adversary_"):
+        begin, finish = getattr(config.train, f"{prefix}eps_begin"), getattr(config.train, f"{prefix}eps_finish")
+        if finish <= begin:
+            raise ConfigError(
+                f"config key 'train.{prefix}eps_finish' must be > train.{prefix}eps_begin ({begin}); got {finish}"
+            )
+    _validate_turns(config)
     n = config.env.num_envs
     if n % config.train.train_every and config.train.train_every % n:
         raise ConfigError(
             f"config key 'env.num_envs' ({n}) must be a multiple or a divisor of "
             f"train.train_every ({config.train.train_every})"
         )
-    per_env = config.train.replay_capacity // n
-    if per_env < 4 * config.horizon + 8:
+    frames = config.train.frame_capacity
+    if frames and frames // n < 4 * config.horizon + 8:
         raise ConfigError(
-            f"config key 'train.replay_capacity' ({config.train.replay_capacity}) is too small "
-            f"for {n} envs: need at least {(4 * config.horizon + 8) * n}"
+            f"config key 'train.frame_capacity' ({frames}) is too small for {n} envs: "
+            f"need 0 (derived) or at least {(4 * config.horizon + 8) * n}"
         )
     if config.train.batch_size > config.train.replay_capacity:
         raise ConfigError("config key 'train.batch_size' must be <= train.replay_capacity")
     return config
+
+
+def _validate_turns(config: Config) -> None:
+    """Who learns, and the adversary's exploration ending inside the run (its clock starts at xi)."""
+    if not config.learns_protagonist and not config.learns_adversary:
+        raise ConfigError("config key 'schedule.protagonist' is scripted, so schedule.perturbation must be "
+                          "adversary (a learned adversary): otherwise nothing learns")
+    xi, total, finish = config.schedule.xi, config.train.total_steps, config.train.adversary_eps_finish
+    if config.learns_adversary and xi < total and xi + finish > total:
+        raise ConfigError(
+            f"config key 'train.adversary_eps_finish' ({finish}) counts env steps from the adversary's first "
+            f"turn (schedule.xi = {xi}) and must end inside the run: at most train.total_steps - xi = {total - xi}"
+        )
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -436,7 +477,7 @@ def load_config(name: str, scale: str = "paper", overrides: typing.Sequence[str]
     """Build the validated :class:`Config` for ``name`` at ``scale`` with ``--set`` overrides.
 
     Args:
-      name: one of :data:`CONFIG_NAMES`.
+      name: one of :data:`CONFIG_NAMES` or :data:`REFERENCE_CONFIGS`.
       scale: one of :data:`SCALE_NAMES`.
       overrides: strings ``section.key=value``.
       seed: if given, replaces ``seed``.
@@ -444,8 +485,8 @@ def load_config(name: str, scale: str = "paper", overrides: typing.Sequence[str]
     Raises:
       ConfigError: unknown name, scale, key, wrong type or impossible value.
     """
-    if name not in CONFIG_NAMES:
-        raise ConfigError(f"unknown config '{name}'; allowed: {', '.join(CONFIG_NAMES)}")
+    if name not in CONFIG_NAMES + REFERENCE_CONFIGS:
+        raise ConfigError(f"unknown config '{name}'; allowed: {', '.join(CONFIG_NAMES + REFERENCE_CONFIGS)}")
     if scale not in SCALE_NAMES:
         raise ConfigError(f"unknown scale '{scale}'; allowed: {', '.join(SCALE_NAMES)}")
     config = Config(name=name, scale=scale)
@@ -495,6 +536,7 @@ __all__ = [
     "ConfigError",
     "EnvConfig",
     "EvalConfig",
+    "REFERENCE_CONFIGS",
     "SCALE_NAMES",
     "ScheduleConfig",
     "TrainConfig",

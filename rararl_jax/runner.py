@@ -128,12 +128,14 @@ def _progress_line(config: Config, chunk: int, n_chunks: int, rows: list[dict], 
 
     r0 = rows[0]
     phase = "perturbed" if (config.perturbs and r0["step"] > config.schedule.xi) else "protagonist-only"
+    # the protagonist's epsilon and loss; the adversary's where the protagonist is scripted
+    who, eps = ("", "epsilon") if config.learns_protagonist else ("adv ", "adversary_epsilon")
     return (
         f"[{config.name}] chunk {chunk}/{n_chunks} | steps {r0['step']:,}/{final_step(config):,} | "
-        f"{r0['steps_per_s']:,.0f} steps/s | eps {_fmt(r0['epsilon'], '.3f')} | "
+        f"{r0['steps_per_s']:,.0f} steps/s | {who}eps {_fmt(r0[eps], '.3f')} | "
         f"return {_fmt(mean('episode_return'))} | progress {_fmt(mean('total_progress'))} | "
-        f"cat/ep {_fmt(mean('catastrophe'))} | loss {_fmt(mean('protagonist_loss'), '.4f')} | "
-        f"{phase} | ETA {_fmt_time(eta)}"
+        f"cat/ep {_fmt(mean('catastrophe'))} | {who}loss "
+        f"{_fmt(mean('protagonist_loss' if not who else 'adversary_loss'), '.4f')} | {phase} | ETA {_fmt_time(eta)}"
     )
 
 

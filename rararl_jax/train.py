@@ -130,7 +130,7 @@ def _setup(config: Config, agents: build.Agents | None) -> _Setup:
     turns = schedule.Turns(config.schedule.xi // n, config.schedule.m, config.schedule.n,
                            None if pert is None else pert.actor_id)
     train_every = config.train.train_every
-    return _Setup(config, env, agents, turns, build.build_replay(config, env),
+    return _Setup(config, env, agents, turns, build.build_replay(config, env, agents),
                   max(1, n // train_every), max(1, train_every // n))
 
 
@@ -178,8 +178,10 @@ def _turn(s: _Setup, state: TrainState, keys: _Keys) -> rollout.Turn:
 def _store(s: _Setup, replay: Any, env_state: Any, turn: rollout.Turn) -> Any:
     """Write one step of every env into the replay (the obs's newest frame, the step and who acted)."""
     nxt = turn.state
-    return s.replay.add(replay, s.env.frame(env_state), turn.actions, nxt.reward, nxt.info["terminated"],
-                        nxt.info["truncated"], turn.actors, env_state.info["first"])
+    return s.replay.add(replay, replay_lib.Step(
+        frame=s.env.frame(env_state), first=env_state.info["first"] > 0, action=turn.actions,
+        reward=nxt.reward, terminated=nxt.info["terminated"] > 0, truncated=nxt.info["truncated"] > 0,
+        actor=turn.actors))
 
 
 def _can_sample(s: _Setup, spec: build.AgentSpec, replay: Any) -> Array:

@@ -6,6 +6,7 @@ import pytest
 
 from rararl_jax.config import (
     CONFIG_NAMES,
+    REFERENCE_CONFIGS,
     SCALE_NAMES,
     ConfigError,
     load_config,
@@ -14,7 +15,7 @@ from rararl_jax.config import (
 )
 
 
-@pytest.mark.parametrize("name", CONFIG_NAMES)
+@pytest.mark.parametrize("name", CONFIG_NAMES + REFERENCE_CONFIGS)
 @pytest.mark.parametrize("scale", SCALE_NAMES)
 def test_every_config_and_scale_loads(name, scale):
     c = load_config(name, scale)
@@ -37,6 +38,26 @@ def test_algorithm_fields_follow_the_paper():
     assert c.train.replay_capacity == 100_000 and c.train.gamma == 0.99
     assert c.protagonist.learning_rate == 1e-4
     assert (c.train.eps_begin, c.train.eps_finish, c.train.eps_end) == (10_000, 500_000, 0.02)
+
+
+def test_the_six_and_the_reference():
+    assert CONFIG_NAMES == ("dqn", "bsdqn", "bsdqnrand", "bsdqnrandriskaverse", "bsdqnadv", "bsdqnadvriskaverse")
+    assert REFERENCE_CONFIGS == ("advscripted",)
+    ref, adv = load_config("advscripted", "cpu"), load_config("bsdqnadvriskaverse", "cpu")
+    assert ref.schedule.protagonist == "scripted" and not ref.learns_protagonist and ref.learns_adversary
+    assert adv.schedule.protagonist == "learned" and adv.learns_protagonist
+    assert ref.adversary == adv.adversary and ref.schedule.perturbation == "adversary"
+
+
+def test_paper_state_preset_has_the_papers_schedule():
+    c = load_config("bsdqnadvriskaverse", "paper_state")
+    assert c.env.obs_type == "state" and c.env.max_steps == 1000
+    assert (c.schedule.xi, c.schedule.m, c.schedule.n, c.train.total_steps) == (550_000, 10, 1, 1_500_000)
+    assert (c.train.replay_capacity, c.train.frame_capacity) == (100_000, 0)  # per agent, frames derived
+    assert (c.train.eps_begin, c.train.eps_finish, c.train.eps_end) == (10_000, 500_000, 0.02)
+    assert (c.train.adversary_eps_begin, c.train.adversary_eps_finish) == (10_000, 500_000)
+    assert (c.train.target_period, c.train.train_every, c.train.learning_starts) == (1000, 4, 10_000)
+    assert c.train.batch_size == 32 and c.protagonist.num_heads == 10 and c.protagonist.learning_rate == 1e-4
 
 
 def test_scales_change_sizes_not_the_algorithm():
@@ -72,6 +93,14 @@ def test_set_overrides_and_types():
         (("dqn", "cpu", ("protagonist.heads_per_update=2",)), "heads_per_update"),
         (("dqn", "cpu", ("nokey",)), "--set expects section.key=value"),
         (("dqn", "cpu", ("env.num_envs=6",)), "multiple or a divisor"),
+        (("bsdqnadv", "cpu", ("train.adversary_eps_finish=90000",)),
+         "'train.adversary_eps_finish' \\(90000\\) counts env steps from the adversary's first turn"),
+        (("advscripted", "cpu", ("train.total_steps=150000",)), "at most train.total_steps - xi = 30000"),
+        (("bsdqnadv", "cpu", ("train.adversary_eps_begin=50000",)), "must be > train.adversary_eps_begin"),
+        (("bsdqn", "cpu", ("schedule.protagonist=scripted",)), "nothing learns"),
+        (("bsdqn", "cpu", ("schedule.protagonist=human",)), "must be one of learned, scripted"),
+        (("bsdqn", "cpu", ("train.frame_capacity=100",)), "'train.frame_capacity' \\(100\\) is too small"),
+        (("bsdqn", "cpu", ("train.frame_capacity=-1",)), "'train.frame_capacity' must be >= 0"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, match):

@@ -249,7 +249,7 @@ def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
     state, metrics = jax.jit(fns.train_chunk)(fns.init(jax.random.key(0)))
     obs = np.asarray(state.env_state.obs)
     assert obs.shape == (cfg.env.num_envs, 84, 84, 12) and obs.dtype == np.uint8
-    newest = np.asarray(state.replay.frames)[:, (int(state.replay.pos) - 1) % state.replay.frames.shape[1]]
+    newest = np.asarray(state.replay.frames)[:, (int(state.replay.step) - 1) % state.replay.frames.shape[1]]
     kept = np.asarray(state.env_state.info["first"]) == 0
     assert kept.any()
     np.testing.assert_array_equal(newest[kept], obs[kept][..., 6:9])
@@ -277,3 +277,19 @@ def test_a_fixed_scripted_protagonist_trains_a_learning_adversary():
     assert int(state.agents["adversary"].num_updates) > 0 and set(metrics.learn) == {"adversary"}
     summary = summarize_chunk(jax.device_get(metrics))
     assert np.isnan(summary["protagonist_loss"]) and np.isfinite(summary["adversary_loss"])
+
+
+def test_advscripted_trains_from_the_cli_like_the_six(tmp_path):
+    """The reference configuration: the adversary learns against the scripted driver; only it is carried,
+    updated and snapshotted; its epsilon runs on its own clock from xi and ends inside the run."""
+    out = tmp_path / "advscripted"
+    assert train_main(["--config", "advscripted", "--scale", "smoke", "--out", str(out)]) == 0
+    cfg = load_config("advscripted", "smoke")
+    rows = read_metrics(out)
+    assert len(rows) == cfg.num_chunks and (out / "training.png").stat().st_size > 0
+    assert set(_final_params(out)) == {"adversary"}
+    last = rows[-1]
+    assert last["protagonist_updates"] == 0 and last["adversary_updates"] > 0
+    assert last["epsilon"] is None and rows[0]["adversary_epsilon"] == 1.0 and last["adversary_epsilon"] == 0.02
+    assert rows[0]["adversary_steps"] == 0 and last["adversary_steps"] > 0 and last["random_steps"] == 0
+    assert np.isfinite(last["adversary_loss"]) and last["protagonist_loss"] is None

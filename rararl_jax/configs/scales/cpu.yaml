@@ -19,6 +19,8 @@ train:
   target_period: 1000
   eps_begin: 2000
   eps_finish: 100000
+  adversary_eps_begin: 2000    # the adversary's own clock: env steps since its first turn (xi)
+  adversary_eps_finish: 40000  # greedy for the last 40k of its 80k steps
   chunk_steps: 10000
   snapshot_every: 20000
 eval:

@@ -20,6 +20,8 @@ train:
   target_period: 40
   eps_begin: 0
   eps_finish: 200
+  adversary_eps_begin: 0     # the adversary's own clock: env steps since xi
+  adversary_eps_finish: 160
   chunk_steps: 160
   snapshot_every: 160
 eval:
