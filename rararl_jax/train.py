@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from rararl_jax import build, rollout, schedule
+from rararl_jax._batching import cond_any
 from rararl_jax.agent import dqn, ensemble, replay as replay_lib
 from rararl_jax.config import Config
 from rararl_jax.env import AutoReset
@@ -216,6 +217,11 @@ def _updates(s: _Setup, spec: build.AgentSpec, agent: dqn.AgentState, rate: Arra
     return agent, loss.mean(), q.mean()
 
 
+def _skip(agent: dqn.AgentState, rate: Array, replay: Any, key: Array) -> tuple[dqn.AgentState, Array, Array]:
+    nan = jnp.full((), jnp.nan, jnp.float32)  # made here: a branch of cond_any closes over no traced value
+    return agent, nan, nan
+
+
 def _learn(s: _Setup, state: TrainState, replay: Any, keys: _Keys) -> tuple[dict, dict[str, LearnMetrics]]:
     """Update every learning agent that is due, then sync targets that are due."""
     c = state.counters
@@ -226,12 +232,10 @@ def _learn(s: _Setup, state: TrainState, replay: Any, keys: _Keys) -> tuple[dict
     agents, metrics = {}, {}
     for spec in s.learners:
         due = warm & _can_sample(s, spec, replay)
-        nan = jnp.float32(jnp.nan)
-        agent, loss, q = jax.lax.cond(
-            due,
-            lambda a, k: _updates(s, spec, a, state.hparams[spec.name].mask_rate, replay, k),
-            lambda a, k: (a, nan, nan),
-            state.agents[spec.name], keys.learn[spec.actor_id])
+        # cond_any, not lax.cond: under the seeds' vmap an update that is due for no seed is not computed
+        agent, loss, q = cond_any(due, lambda a, r, rp, k, spec=spec: _updates(s, spec, a, r, rp, k), _skip,
+                                  state.agents[spec.name], state.hparams[spec.name].mask_rate, replay,
+                                  keys.learn[spec.actor_id])
         agents[spec.name] = dqn.maybe_sync_target(agent, sync)
         metrics[spec.name] = LearnMetrics(loss, q, due.astype(jnp.float32))
     return agents, metrics

@@ -1,6 +1,7 @@
 """Tests for rararl_jax.agent.ensemble against NumPy references."""
 
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +12,7 @@ from rararl_jax.agent import (
     action_values, bootstrap_mask, draw_heads, epsilon_greedy, head_mean, head_variance,
     risk_adjusted,
 )
+from rararl_jax.agent.ensemble import MAX_INVERSION_RATE, poisson_by_inversion
 
 TRANSFORMS = [pytest.param(lambda f: f, id="eager"), pytest.param(jax.jit, id="jit")]
 RNG = np.random.default_rng(0)
@@ -104,3 +106,23 @@ def test_mask_and_epsilon_deterministic_per_key():
     assert not np.array_equal(m0, bootstrap_mask(jax.random.key(6), 8, 10, 1.0, 5))
     v = jnp.zeros((64, 9))
     np.testing.assert_array_equal(epsilon_greedy(jax.random.key(1), v, 0.5), epsilon_greedy(jax.random.key(1), v, 0.5))
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+@pytest.mark.parametrize("rate", [0.03, 1.0, 2.5, 8.0])
+def test_poisson_by_inversion_matches_the_poisson_pmf(tf, rate):
+    n = 200_000
+    got = np.asarray(tf(lambda k, r: poisson_by_inversion(k, r, (n,)))(jax.random.key(1), jnp.float32(rate)))
+    assert got.dtype == np.float32 and np.all(got == np.round(got)) and got.min() >= 0
+    kmax = int(rate + 6 * np.sqrt(rate) + 3)
+    pmf = np.array([math.exp(-rate) * rate ** j / math.factorial(j) for j in range(kmax)])
+    freq = np.bincount(got.astype(int), minlength=kmax)[:kmax] / n
+    tol = 4.5 * np.sqrt(pmf * (1 - pmf) / n) + 1e-5  # 4.5 binomial standard errors per count
+    assert np.all(np.abs(freq - pmf) <= tol), (freq, pmf)
+    assert got.mean() == pytest.approx(rate, rel=0.02, abs=2e-3)
+
+
+def test_bootstrap_mask_above_the_inversion_rate_uses_jax_poisson():
+    m = np.asarray(jax.jit(lambda k: bootstrap_mask(k, 256, 10, 50.0, 10))(jax.random.key(0)))
+    assert m.mean() == pytest.approx(50.0, rel=0.02) and m.var() == pytest.approx(50.0, rel=0.15)
+    assert MAX_INVERSION_RATE < 50.0

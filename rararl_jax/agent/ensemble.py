@@ -17,6 +17,8 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rararl_jax._batching import cond_any
+
 #: ``sign`` for :func:`risk_adjusted`: protagonist (risk-averse, eq. 1).
 RISK_AVERSE = -1.0
 #: ``sign`` for :func:`risk_adjusted`: adversary (risk-seeking, eq. 2).
@@ -140,6 +142,35 @@ def epsilon_greedy(
     return jnp.where(explore, rand, greedy)
 
 
+#: Rates up to this are drawn by :func:`poisson_by_inversion` (P(count >= 32) < 1e-10 there).
+MAX_INVERSION_RATE = 8.0
+_INVERSION_TERMS = 32
+
+
+def poisson_by_inversion(key: jax.Array, rate: jax.Array | float, shape: tuple[int, ...]) -> jax.Array:
+    """Poisson(rate) counts by inverting the CDF at one uniform per count (rate <= ``MAX_INVERSION_RATE``).
+
+    ``count = #{j < 32 : u >= F(j)}`` with ``F`` the Poisson CDF: exact up to the
+    float32 resolution of ``u`` and ``F`` (about 1e-7) and the cut at 32. On CPU it
+    is about 6x faster than ``jax.random.poisson``, whose two rejection loops run
+    for every element (docs/performance.md).
+
+    Args:
+      key: typed PRNG key.
+      rate: scalar rate >= 0 (traced ok).
+      shape: output shape (static).
+
+    Returns:
+      float32 ``shape`` of non-negative integer counts.
+    """
+    rate = jnp.asarray(rate, jnp.float32)
+    j = jnp.arange(1, _INVERSION_TERMS, dtype=jnp.float32)
+    pmf = jnp.cumprod(jnp.concatenate([jnp.exp(-rate)[None], rate / j]))  # P(X = 0..31)
+    cdf = jnp.cumsum(pmf)
+    u = jax.random.uniform(key, shape)
+    return jnp.sum(u[..., None] >= cdf, axis=-1).astype(jnp.float32)
+
+
 def bootstrap_mask(
     key: jax.Array,
     batch: int,
@@ -150,7 +181,8 @@ def bootstrap_mask(
     """Bootstrap weights ``[batch, k]`` for one update (Sec. IV-B, Alg. 1).
 
     Reading (docs/paper_notes.md): integer Poisson(rate) counts per
-    (sample, head) -- rate 1 is a true bootstrap with replacement -- zeroed
+    (sample, head) -- rate 1 is a true bootstrap with replacement, drawn by
+    :func:`poisson_by_inversion` up to ``MAX_INVERSION_RATE`` -- zeroed
     outside a random subset of ``heads_per_update`` heads, the same subset for
     the whole batch, redrawn per update. The paper's literal ``q = 0.03`` is
     ``rate=0.03`` (then most entries are 0).
@@ -168,7 +200,12 @@ def bootstrap_mask(
     if heads_per_update < 1:
         raise ValueError(f"heads_per_update must be >= 1, got {heads_per_update}")
     k_counts, k_heads = jax.random.split(key)
-    counts = jax.random.poisson(k_counts, rate, (batch, k)).astype(jnp.float32)
+    exact = lambda r, kk: jax.random.poisson(kk, r, (batch, k)).astype(jnp.float32)  # noqa: E731
+    inverted = lambda r, kk: poisson_by_inversion(kk, r, (batch, k))  # noqa: E731
+    if isinstance(rate, jax.core.Tracer):  # a traced (sweepable) rate: choose per value
+        counts = cond_any(rate > MAX_INVERSION_RATE, exact, inverted, jnp.asarray(rate, jnp.float32), k_counts)
+    else:
+        counts = (exact if float(rate) > MAX_INVERSION_RATE else inverted)(jnp.float32(rate), k_counts)
     if heads_per_update >= k:
         return counts
     # rank of each head under a random permutation; keep ranks < heads_per_update
