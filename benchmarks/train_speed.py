@@ -37,7 +37,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # torch_reference beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # torch_reference, _machine beside this file
 
 import rararl_jax  # noqa: E402  (rararl_jax.jit: the project's XLA:CPU options)
 import jax  # noqa: E402
@@ -45,15 +45,9 @@ import jax  # noqa: E402
 from rararl_jax.config import load_config  # noqa: E402
 from rararl_jax.build import build_env  # noqa: E402
 from rararl_jax.train import make_train  # noqa: E402
+from _machine import load_avg as _load  # noqa: E402
 
 CONFIG = "bsdqnadvriskaverse"
-
-
-def _load() -> str:
-    try:
-        return " ".join(open("/proc/loadavg").read().split()[:3])
-    except OSError:
-        return "?"
 
 
 def _learning_starts(cfg) -> int:
