@@ -203,8 +203,8 @@ def test_vmapped_envs_equal_one_by_one(senv):
     actions = jax.random.randint(jax.random.key(5), (4, 30), 0, 9)
     f = jax.jit(lambda k, a: _rollout(senv, k, a, AutoReset)[1].obs)
     batched = jax.jit(jax.vmap(lambda k, a: _rollout(senv, k, a, AutoReset)[1].obs))(keys, actions)
-    for i in range(4):
-        np.testing.assert_allclose(batched[i], f(keys[i], actions[i]), atol=1e-5)
+    for i in range(4):  # float32 rounding of differently fused programs, grown over 30 steps
+        np.testing.assert_allclose(batched[i], f(keys[i], actions[i]), atol=1e-4)
 
 
 def test_brax_vmap_and_episode_wrappers(senv):

@@ -76,3 +76,20 @@ def test_unknown_names_raise_clear_errors():
         make_env("oval", view="chase")
     with pytest.raises(ValueError, match="unknown make_env argument"):
         make_env("oval", speed=3)
+
+
+def test_local_search_window_covers_a_full_speed_step():
+    """project_local's window (8 points, 16 m) holds for the largest move of one step:
+    the 90 m/s cap for 0.1 s plus a slide, from anywhere on michigan (turns included)."""
+    tr = get_track("michigan")
+    rng = np.random.default_rng(1)
+    s0 = rng.uniform(0, float(tr.length), 256)
+    p0 = rng.uniform(-5, 5, 256)
+    step = 1.2 * 90.0 * 0.1  # a step at the cap, with margin
+    xy = np.stack([np.asarray(track_lib.point_at(tr, s + step, p)[0]) for s, p in zip(s0, p0)])
+    s_g, p_g, a_g = jax.jit(jax.vmap(lambda q: project(tr, q)))(jnp.asarray(xy))
+    s_l, p_l, a_l = jax.jit(jax.vmap(lambda q, h: track_lib.project_local(tr, q, h)))(
+        jnp.asarray(xy), jnp.asarray(s0, jnp.float32))
+    np.testing.assert_allclose(np.asarray(p_l), np.asarray(p_g), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(a_l), np.asarray(a_g), atol=1e-5)
+    assert float(jnp.max(jnp.abs(track_lib.wrap_ds(tr, s_l - s_g)))) < 1e-2

@@ -34,7 +34,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from rararl_jax._batching import broadcast_unbatched
+from rararl_jax._batching import broadcast_unbatched, cond_any
 from rararl_jax.env import car as car_lib
 from rararl_jax.env import render as render_lib
 from rararl_jax.env import track as track_lib
@@ -241,19 +241,21 @@ class DrivingEnv(brax_base.Env):
     def _random_start(self, key) -> EnvState:
         """Random start: uniform s, near the centre, nearly aligned, moderate speed; the episode's grip."""
         p, t = self.params, self.track
-        k_s, k_p, k_a, k_v, k_g, k_w, k_d = jax.random.split(key, 7)
-        s = jax.random.uniform(k_s, (), minval=0.0, maxval=t.length)
-        off = jax.random.uniform(k_p, (), minval=-p.start_offset, maxval=p.start_offset)
-        ang = jax.random.uniform(k_a, (), minval=-p.start_angle, maxval=p.start_angle)
-        v = jax.random.uniform(k_v, (), minval=p.start_speed_min, maxval=p.start_speed_max)
+        # One draw of seven uniforms (one key, not seven splits: the auto-reset
+        # computes a start in every step where some env restarts).
+        u = jax.random.uniform(key, (7,))
+        span = lambda i, lo, hi: lo + (hi - lo) * u[i]  # noqa: E731
+        s = span(0, 0.0, t.length)
+        off = span(1, -p.start_offset, p.start_offset)
+        ang = span(2, -p.start_angle, p.start_angle)
+        v = span(3, p.start_speed_min, p.start_speed_max)
         xy, road = track_lib.point_at(t, s, off)
         s, off, road = track_lib.project_local(t, xy, s)
-        grip = p.grip * (1.0 + p.grip_spread * jax.random.uniform(k_g, (), minval=-1.0, maxval=1.0))
+        grip = p.grip * (1.0 + p.grip_spread * span(4, -1.0, 1.0))
         zero = jnp.float32(0.0)
         car = car_lib.CarState(xy=xy, heading=car_lib.wrap_angle(road + ang), speed=v, slip=zero,
                                yaw_rate=zero, steer=zero, s=s, grip=grip,
-                               patch=jnp.stack([jax.random.uniform(k_w, (), maxval=t.length),
-                                                p.patch_depth * jax.random.uniform(k_d, ())]))
+                               patch=jnp.stack([span(5, 0.0, t.length), p.patch_depth * u[6]]))
         return EnvState(car=car, offset=off, angle=ang, step=jnp.int32(0), stuck_count=jnp.int32(0))
 
     def _zero_metrics(self):
@@ -305,14 +307,17 @@ class DrivingEnv(brax_base.Env):
         key = state.info["rng"]
         first = jnp.float32(0.0)
         if do_reset is not None:
-            key_r, k_start = jax.random.split(key)
-            fresh = self._random_start(k_start)
-            sel = lambda a, b: jnp.where(do_reset, a, b)  # noqa: E731
-            new = jax.tree_util.tree_map(sel, fresh, new)
-            metrics = {k: sel(0.0, v) for k, v in metrics.items()}
-            terminated, truncated = sel(0.0, terminated), sel(0.0, truncated)
-            key = jax.tree_util.tree_map(sel, key_r, key)
-            first = sel(1.0, first).astype(jnp.float32)
+            # A branch, also under vmap (cond_any): the fresh start is drawn only
+            # in steps where some env restarts, then selected per env.
+            def restart(new, key, metrics, terminated, truncated, first):
+                key_r, k_start = jax.random.split(key)
+                zeros = {k: jnp.zeros_like(v) for k, v in metrics.items()}
+                z = jnp.zeros_like(terminated)
+                return self._random_start(k_start), key_r, zeros, z, z, jnp.ones_like(first)
+
+            keep = lambda *a: a  # noqa: E731
+            new, key, metrics, terminated, truncated, first = cond_any(
+                do_reset, restart, keep, new, key, metrics, terminated, truncated, first)
         if self.obs_type == "pixels":
             obs = self._push_frame(state.obs, new, do_reset)
         else:

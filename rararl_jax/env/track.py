@@ -270,11 +270,14 @@ def project(track: Track, xy):
     return _project_candidates(track, xy, jnp.argmin(d2))
 
 
-def project_local(track: Track, xy, s_hint, window: int = 32):
+def project_local(track: Track, xy, s_hint, window: int = 8):
     """Like :func:`project`, but only searches ``window`` points around s_hint.
 
     Valid while the car moves less than ~``window * ds`` metres from the point
-    at ``s_hint`` (2 m spacing: 64 m), which holds for one control step.
+    at ``s_hint`` (2 m spacing: 16 m), which holds for one control step: at the
+    90 m/s speed cap a 0.1 s step covers 9 m (tests/test_env_track.py checks
+    the answer against the global search after full-speed steps). The search
+    is most of a car step's cost, so the window is no wider than that.
 
     Args:
       track: the Track.
