@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from pathlib import Path
 from typing import Any, Mapping
@@ -407,9 +408,29 @@ def validate(config: Config) -> Config:
     return config
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+class _Loader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that also reads YAML 1.2 floats such as ``3e-4``.
+
+    PyYAML follows YAML 1.1, where a float needs a dot (``3.0e-4``), so
+    ``3e-4`` would load as the string ``'3e-4'``. The extra resolver is
+    registered on this subclass only; ``yaml.safe_load`` elsewhere is unchanged.
+    """
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def _load_yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
+
+
+def _read_yaml(path: Any) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = _load_yaml(path.read_text())
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
     return data or {}
@@ -428,7 +449,7 @@ def parse_override(text: str) -> dict[str, Any]:
     if not all(parts) or len(parts) > 2:
         raise ConfigError(f"--set expects section.key=value, got {text!r}")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = _load_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
     if len(parts) == 1:

@@ -3,6 +3,7 @@
 import dataclasses
 
 import pytest
+import yaml
 
 from rararl_jax.config import (
     CONFIG_NAMES,
@@ -85,3 +86,27 @@ def test_saved_config_round_trips(tmp_path):
     save_config(c, tmp_path / "config.yaml")
     assert load_saved_config(tmp_path / "config.yaml") == c
     assert dataclasses.asdict(c) == dataclasses.asdict(load_saved_config(tmp_path / "config.yaml"))
+
+
+def test_exponent_floats_without_a_dot_are_numbers():
+    # YAML 1.1 (PyYAML) reads 3e-4 as the string '3e-4'; the README's own example
+    # --set protagonist.learning_rate=3e-4 must give the float.
+    c = load_config("bsdqn", "smoke", ["train.total_steps=50000", "protagonist.learning_rate=3e-4",
+                                       "adversary.mask_rate=+1E-2", "train.gamma=9.9e-1",
+                                       "adversary.learning_rate=1.5e3"])
+    assert c.protagonist.learning_rate == 3e-4 and isinstance(c.protagonist.learning_rate, float)
+    assert c.adversary.mask_rate == 0.01 and c.train.gamma == 0.99 and c.adversary.learning_rate == 1500.0
+    assert yaml.safe_load("3e-4") == "3e-4"  # the resolver is the project's own, not PyYAML's global one
+    with pytest.raises(ConfigError, match="'train.batch_size' must be an integer, got 32.0"):
+        load_config("bsdqn", "smoke", ["train.batch_size=3.2e1"])
+    with pytest.raises(ConfigError, match="'protagonist.learning_rate' must be a number, got '3e-4x'"):
+        load_config("bsdqn", "smoke", ["protagonist.learning_rate=3e-4x"])
+
+
+def test_exponent_floats_in_yaml_files(tmp_path):
+    path = tmp_path / "config.yaml"
+    save_config(load_config("bsdqn", "smoke"), path)
+    path.write_text(path.read_text().replace("learning_rate: 0.0001", "learning_rate: 3e-4", 1))
+    assert "learning_rate: 3e-4" in path.read_text()
+    c = load_saved_config(path)
+    assert c.protagonist.learning_rate == 3e-4 and c.adversary.learning_rate == 1e-4
