@@ -21,6 +21,7 @@ paper's single env counted them (DESIGN.md Sec. 5).
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import re
 import typing
@@ -39,7 +40,8 @@ CONFIG_NAMES = (
 )
 SCALE_NAMES = ("paper", "cpu", "smoke")
 
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+CONFIG_DIR = importlib.resources.files("rararl_jax.configs")
+"""The YAML files: the repository's ``configs/``, installed as the package ``rararl_jax.configs``."""
 
 
 class ConfigError(ValueError):
