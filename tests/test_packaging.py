@@ -103,3 +103,42 @@ def test_wheel_loads_every_config_outside_the_source_tree(wheel, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().splitlines()[-1] == "480"
 
+
+def _notebook_code(path: Path) -> str:
+    import json
+
+    return "\n".join("".join(c["source"]) for c in json.loads(path.read_text())["cells"] if c["cell_type"] == "code")
+
+
+def test_notebook_readme_commands_come_with_the_extra_it_names():
+    import re
+
+    text = (ROOT / "notebooks" / "README.md").read_text()
+    extras = _pyproject()["project"]["optional-dependencies"]
+    named = set(re.findall(r'pip install -e "\.\[([\w,-]+)\]"', text))
+    provided = " ".join(dep for group in named for e in group.split(",") for dep in extras[e]).lower()
+    for command, dist in (("jupyter lab", "jupyterlab>="), ("jupyter nbconvert", "nbconvert>="),
+                          ("nbclient", "nbclient>=")):
+        if command in text:
+            assert dist in provided, f"notebooks/README.md runs '{command}' but no extra it names ({named}) has {dist}"
+
+
+def test_notebook_readme_install_line_is_the_install_cells_line():
+    import re
+
+    text = (ROOT / "notebooks" / "README.md").read_text()
+    assert "OWNER" not in text
+    readme_lines = set(re.findall(r"`(%pip install [^`]+)`", text))
+    assert readme_lines
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        cell_lines = set(re.findall(r"(%pip install -q -e [^\s']+)", _notebook_code(path)))
+        assert readme_lines <= cell_lines, (path.name, readme_lines, cell_lines)
+
+
+def test_notebook_readme_quotes_the_readme_reproduction_time():
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    minutes = re.search(r"reproduce --scale cpu --seeds 3` took (\d+) minutes", readme).group(1)
+    text = (ROOT / "notebooks" / "README.md").read_text()
+    assert "hours" not in text and f"took {minutes} minutes" in text
