@@ -161,17 +161,18 @@ def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
 
     run = tmp_path / "run"
     shutil.copytree(smoke_runs / "dqn", run)
-    steps = sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
-    latest = run / "checkpoints" / str(steps[-1])
-    victims = [p for p in latest.rglob("*") if p.is_file() and p.stat().st_size > 0
-               and "state" in str(p.relative_to(latest))]
-    for p in victims:
-        p.write_bytes(b"garbage")
-    before = {p: p.read_bytes() for p in latest.rglob("*") if p.is_file()}
+    ckpts = run / "checkpoints"
+    # Every checkpoint broken (a corrupt latest alone falls back to the previous one,
+    # tests/test_checkpoint.py); nothing is left to resume from.
+    for step_dir in (p for p in ckpts.iterdir() if p.name.isdigit()):
+        for p in step_dir.rglob("*"):
+            if p.is_file() and p.stat().st_size > 0 and "state" in str(p.relative_to(step_dir)):
+                p.write_bytes(b"garbage")
+    before = {p: p.read_bytes() for p in ckpts.rglob("*") if p.is_file()}
     proc = _cli(["--resume", "--out", str(run)])
     assert proc.returncode == 2
     assert "corrupt or incomplete" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
-    assert before == {p: p.read_bytes() for p in latest.rglob("*") if p.is_file()}
+    assert before == {p: p.read_bytes() for p in ckpts.rglob("*") if p.is_file()}
     # A fresh run into a directory that already holds checkpoints is refused too.
     proc = _cli(["--config", "dqn", "--scale", "smoke", "--out", str(run)])
     assert proc.returncode == 2 and "already holds checkpoints" in proc.stderr
