@@ -45,9 +45,13 @@ def test_pyproject_lists_every_package():
     # The package list is explicit (rararl_jax.configs maps onto configs/), so a new
     # subpackage must be added to it or the wheel silently lacks it.
     tool = _pyproject()["tool"]["setuptools"]
-    found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "rararl_jax").rglob("__init__.py")}
-    assert found | {"rararl_jax.configs"} == set(tool["packages"])
+    code = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "rararl_jax").rglob("__init__.py")}
+    data = {".".join(("rararl_jax", *p.relative_to(ROOT).parts)) for p in (ROOT / "configs").rglob("*")
+            if p.is_dir() and p.name != "__pycache__"} | {"rararl_jax.configs"}
+    assert code | data == set(tool["packages"])
     assert tool["package-dir"] == {"rararl_jax.configs": "configs"}
+    for pkg in data:
+        assert "*.yaml" in tool["package-data"][pkg], pkg
 
 
 def test_every_imported_third_party_module_is_declared():
@@ -60,7 +64,7 @@ def test_every_imported_third_party_module_is_declared():
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    pytest.importorskip("setuptools", minversion="70.1")  # builds wheels without the 'wheel' package
+    pytest.importorskip("setuptools", minversion="77")  # the build-system's requirement (SPDX license)
     src = tmp_path_factory.mktemp("src")
     for name in _BUILD_INPUTS:
         path = ROOT / name
@@ -142,3 +146,17 @@ def test_notebook_readme_quotes_the_readme_reproduction_time():
     minutes = re.search(r"reproduce --scale cpu --seeds 3` took (\d+) minutes", readme).group(1)
     text = (ROOT / "notebooks" / "README.md").read_text()
     assert "hours" not in text and f"took {minutes} minutes" in text
+
+
+def test_ci_runs_the_readme_test_command_and_the_wheel_smoke():
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    command = re.search(r"^(pip install -e \"\.\[test\]\" && python -m pytest -q)$", readme, re.M).group(1)
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert any(line.startswith(command + " ") or line == command for line in ci.splitlines()), command
+    smoke = (ROOT / ".ci" / "wheel_smoke").read_text()
+    assert "bash .ci/wheel_smoke" in ci
+    for step in ("-m build", "-m rararl_jax.train --config bsdqnadvriskaverse --scale smoke",
+                 "-m rararl_jax.evaluate", "--adversary wall_seeker", "set -euo pipefail"):
+        assert step in smoke, step
