@@ -176,8 +176,10 @@ def test_u8_conv_relu_under_vmap_keeps_its_materialising_cond():
     got = jax.jit(nested)(x, w, b)
     for i in range(2):
         for j in range(3):
+            # atol: float32 sums of 192 products, outputs up to ~20; jaxlib 0.12.1 orders the
+            # batched sum differently (max difference 2.9e-6, about one ulp at that scale).
             np.testing.assert_allclose(np.asarray(got[i, j]), np.asarray(layer(x[i, j], w[i], b[i])),
-                                       rtol=1e-5, atol=1e-6)
+                                       rtol=1e-5, atol=2e-5)
     loss = lambda w, b, x: jnp.sum(jnp.sin(layer(x, w, b)))  # noqa: E731
     g = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1))))(w, b, x[:, 0])
     for i in range(2):
