@@ -1,26 +1,30 @@
 """XLA:CPU compiler options for the project's own jitted programs.
 
-jaxlib 0.10.2 already hands single dots to its YNN library by default; the
-option ``xla_cpu_experimental_ynn_fusion_type=dot`` also fuses chains of dots
-(and their operands) into one YNN subgraph. Measured on the 2-core box
-(2026-12-14, 11:00-11:06 UTC, with and without ``RARARL_NO_XLA_FLAGS=1``): a
-scanned pixel update 34.2 against 32.4 updates/s, ``train_speed.py`` pixels
-N = 16 56.4 against 54.9 env steps/s and state N = 16 2,195 against 2,001.
-(Against the project's first conv formulations it had doubled the pixel
-update.) Fusing elementwise/reduce ops as well slows the software rasteriser,
-so only ``dot`` is enabled.
+The option is ``xla_cpu_experimental_ynn_fusion_type=dot``: jaxlib already
+hands single dots to its YNN library by default; the option also fuses
+chains of dots (and their operands) into one YNN subgraph. Whether the
+project turns it on depends on the jaxlib version (:data:`MEASURED`), since
+an option XLA does not know is an error (``No such compile option``) and its
+effect changes between releases:
+
+* jaxlib 0.10: on. It speeds up the pixel update and pixel training by a
+  few percent. Its YNN dot path returns garbage when the right-hand operand
+  of a dot is a broadcast scalar constant (``x @ jnp.zeros((k, n))`` inside
+  ``jit``); the project's programs have no such dot (the agent update gives
+  the same result with and without the option, tests/test_xla_options.py).
+* jaxlib 0.12: on. Same name, same effect (a chain of dots becomes one YNN
+  fusion), the miscompile is fixed, and the pixel update is again a few
+  percent faster with it, state programs within noise.
+* any other jaxlib: off (plain ``jax.jit``), until it is measured and added
+  to :data:`MEASURED`.
+
+Measurements: docs/performance.md ("The XLA:CPU option per jaxlib") and
+docs/perf_update.md. Fusing elementwise/reduce ops as well slows the
+software rasteriser, so only ``dot`` is enabled.
 
 The option is passed per program (:func:`jit`, ``jax.jit(...,
-compiler_options=...)``), not through the process-wide ``XLA_FLAGS``: in
-jaxlib 0.10.2 the YNN dot path returns garbage when the right-hand operand
-of a dot is a broadcast scalar constant (``x @ jnp.zeros((k, n))`` or
-``x @ jnp.full((k, n), 2.0)`` inside ``jit`` gives NaN or ~1e26; see
-docs/perf_update.md). The project's programs have no such dot: the agent
-update gives the same result with and without the option
-(tests/test_xla_options.py), and the training tests run with it. A user's
-own code need not be so lucky, so importing ``rararl_jax`` leaves every
-other jitted program alone.
-
+compiler_options=...)``), never through the process-wide ``XLA_FLAGS``, so
+importing ``rararl_jax`` leaves every other jitted program alone.
 ``RARARL_NO_XLA_FLAGS=1`` disables the option, and so does a user's own
 ``--xla_cpu_experimental_ynn_fusion_type`` in ``XLA_FLAGS`` (theirs applies).
 """
@@ -31,19 +35,35 @@ import os
 from typing import Any, Callable
 
 import jax
+import jaxlib
 
 _FLAG = "xla_cpu_experimental_ynn_fusion_type"
 _VALUE = "LIBRARY_FUSION_TYPE_DOT"  # the enum name; "dot" is the XLA_FLAGS spelling
+
+MEASURED: dict[tuple[int, int], bool] = {
+    (0, 10): True,
+    (0, 12): True,
+}
+"""jaxlib (major, minor) -> whether the project compiles with the option there (see above)."""
+
+
+def jaxlib_version() -> tuple[int, int]:
+    """(major, minor) of the installed jaxlib."""
+    major, minor = jaxlib.__version__.split(".")[:2]
+    return int(major), int(minor)
 
 
 def compiler_options() -> dict[str, str]:
     """The XLA compiler options the project compiles its programs with.
 
     ``{"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}`` on
-    the CPU backend; ``{}`` on other backends, with ``RARARL_NO_XLA_FLAGS`` set,
-    or when ``XLA_FLAGS`` already names the option.
+    the CPU backend with a jaxlib that :data:`MEASURED` turns it on for;
+    ``{}`` with any other jaxlib, on other backends, with
+    ``RARARL_NO_XLA_FLAGS`` set, or when ``XLA_FLAGS`` already names the option.
     """
     if os.environ.get("RARARL_NO_XLA_FLAGS") or _FLAG in os.environ.get("XLA_FLAGS", ""):
+        return {}
+    if not MEASURED.get(jaxlib_version(), False):
         return {}
     if jax.default_backend() != "cpu":
         return {}
@@ -63,6 +83,7 @@ def jit(fun: Callable[..., Any], **kwargs: Any) -> Any:
 
 
 def describe() -> str:
-    """One line naming the XLA configuration in force: ``XLA_FLAGS`` and :func:`compiler_options`
-    (for benchmark headers)."""
-    return f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, jit options {compiler_options()}"
+    """One line naming the XLA configuration in force: jaxlib, ``XLA_FLAGS`` and
+    :func:`compiler_options` (for benchmark headers)."""
+    return (f"jaxlib {jaxlib.__version__}, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, "
+            f"jit options {compiler_options()}")

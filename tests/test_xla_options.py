@@ -6,9 +6,12 @@ import sys
 
 import jax
 import jax.numpy as jnp
+import jaxlib
 import numpy as np
+import pytest
 
 import rararl_jax
+from rararl_jax import _xla
 from rararl_jax.agent import (
     EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, masked_td_loss, update,
 )
@@ -28,13 +31,39 @@ def test_import_leaves_user_programs_alone_and_jit_adds_the_options():
     assert "ynn" not in os.environ.get("XLA_FLAGS", "")
     plain = jax.jit(f)
     np.testing.assert_allclose(np.asarray(plain(a)), a @ np.full((48, 32), 2.0, np.float32), rtol=1e-4, atol=1e-4)
-    if jax.default_backend() == "cpu":
+    if jax.default_backend() == "cpu" and _xla.MEASURED.get(_xla.jaxlib_version()):
         assert rararl_jax.compiler_options() == {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
         # The option fuses a chain of dots into one YNN subgraph; by default each
         # dot is its own YNN fusion. So the option reaches rararl_jax.jit only.
         chain = lambda a, w: jnp.dot(jnp.dot(a, w), w.T)  # noqa: E731
         assert _ynn_fusions(jax.jit(chain), a, a.T[:, :32]) == 2
         assert _ynn_fusions(rararl_jax.jit(chain), a, a.T[:, :32]) == 1
+
+
+def test_options_follow_the_jaxlib_version(monkeypatch):
+    # An option XLA does not know is an error ("No such compile option"), and the
+    # option's effect changes between releases: only measured jaxlibs get it.
+    if jax.default_backend() != "cpu":
+        return
+    on = {"xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT"}
+    for version, want in (((0, 10), on), ((0, 9), {}), ((0, 11), {}), ((0, 13), {}), ((1, 0), {})):
+        monkeypatch.setattr(_xla, "jaxlib_version", lambda v=version: v)
+        assert rararl_jax.compiler_options() == (want if _xla.MEASURED.get(version) else {}), version
+        assert (want == on) == bool(_xla.MEASURED.get(version)), version
+    monkeypatch.undo()
+    assert _xla.jaxlib_version() == tuple(int(p) for p in jaxlib.__version__.split(".")[:2])
+    assert "jaxlib " + jaxlib.__version__ in _xla.describe()
+
+
+def test_a_dot_by_a_broadcast_constant_is_right_with_the_options_of_newer_jaxlibs():
+    # jaxlib 0.10.2's YNN dot path returns garbage for this with the option, so there the
+    # project passes it per program only. Where a newer jaxlib gets the option, it must be right.
+    a = np.random.default_rng(1).standard_normal((64, 48)).astype(np.float32)
+    if _xla.jaxlib_version() <= (0, 10) or not rararl_jax.compiler_options():
+        pytest.skip("the option is off here, or this is the jaxlib with the known miscompile")
+    for fill in (0.0, 2.0):
+        got = rararl_jax.jit(lambda a, fill=fill: jnp.dot(a, jnp.full((48, 32), fill)))(a)
+        np.testing.assert_allclose(np.asarray(got), a @ np.full((48, 32), fill, np.float32), rtol=1e-4, atol=1e-4)
 
 
 def test_options_can_be_switched_off_by_env():
