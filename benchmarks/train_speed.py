@@ -96,13 +96,13 @@ def bench_jax(cfg, timed_chunks: int) -> dict:
     warm_s = time.perf_counter() - t0
     s0 = int(state.counters.env_steps)
     u0 = (int(state.counters.protagonist_updates), int(state.counters.adversary_updates))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(timed_chunks):
         state, metrics = chunk(state)
     jax.block_until_ready(state)
-    dt = time.perf_counter() - t0
+    dt, cpu_s = time.perf_counter() - t0, time.process_time() - c0
     steps = int(state.counters.env_steps) - s0
-    out = {"steps_per_s": steps / dt, "seconds": dt, "steps": steps, "init_s": init_s,
+    out = {"steps_per_s": steps / dt, "seconds": dt, "steps": steps, "cpu_s": cpu_s, "init_s": init_s,
            "compile_s": compile_s, "warmup_s": warm_s, "warmup_chunks": warm_chunks,
            "protagonist_updates": int(state.counters.protagonist_updates) - u0[0],
            "adversary_updates": int(state.counters.adversary_updates) - u0[1]}
@@ -146,11 +146,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.cases, args.state_steps, args.pixel_steps = "state:4", 256, 64
 
-    import torch
+    if args.no_torch:  # JAX rows only: torch need not be installed (e.g. Python 3.12, no torch 2.13.0 file)
+        torch_desc = "torch not used"
+    else:
+        import torch
 
+        torch_desc = f"torch {torch.__version__} ({args.threads} threads)"
     print(f"{time.strftime('%Y-%m-%d %H:%M:%S %Z')}  {platform.machine()}, {os.cpu_count()} CPUs, "
-          f"python {platform.python_version()}, jax {jax.__version__}, torch {torch.__version__} "
-          f"({args.threads} threads), load avg {_load()}")
+          f"python {platform.python_version()}, jax {jax.__version__}, {torch_desc}, load avg {_load()}")
     print(f"command: python {' '.join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))}")
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
@@ -170,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
               f"learning_starts {cfg.train.learning_starts}, chunk {cfg.chunk_iters * n} steps, "
               f"load avg {_load()}", flush=True)
         j = bench_jax(cfg, timed_chunks)
-        print(f"  jax:   {j['steps_per_s']:9.1f} steps/s  ({j['steps']} steps in {j['seconds']:.1f}s; "
+        print(f"  jax:   {j['steps_per_s']:9.1f} steps/s  ({j['steps']} steps in {j['seconds']:.1f}s, "
+              f"{j['cpu_s']:.1f} CPU s: {j['steps'] / j['cpu_s']:.1f} per CPU second; "
               f"init {j['init_s']:.1f}s, compile {j['compile_s']:.1f}s, warm-up {j['warmup_s']:.1f}s; "
               f"updates P {j['protagonist_updates']} A {j['adversary_updates']} of "
               f"{_expected_updates(cfg, j['steps'])} each due)", flush=True)
@@ -185,14 +189,14 @@ def main(argv: list[str] | None = None) -> int:
             if t is None or r["steps_per_s"] > t["steps_per_s"]:
                 t = r
         rows.append((obs, n, j, t, _load()))
-    print("\n| mode | obs | N | JAX steps/s | PyTorch loop steps/s (threads) | ratio JAX/torch "
-          "| JAX compile s | load avg |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| mode | obs | N | JAX steps/s | JAX steps per CPU s | PyTorch loop steps/s (threads) "
+          "| ratio JAX/torch | JAX compile s | load avg |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for obs, n, j, t, load in rows:
         ts = f"{t['steps_per_s']:.1f} ({t['threads']})" if t else "-"
         ratio = f"{j['steps_per_s'] / t['steps_per_s']:.2f}" if t else "-"
-        print(f"| {CONFIG} | {obs} | {n} | {j['steps_per_s']:.1f} | {ts} | {ratio} | "
-              f"{j['compile_s']:.1f} | {load} |")
+        print(f"| {CONFIG} | {obs} | {n} | {j['steps_per_s']:.1f} | {j['steps'] / j['cpu_s']:.1f} | {ts} | "
+              f"{ratio} | {j['compile_s']:.1f} | {load} |")
     print(f"\ndone {time.strftime('%Y-%m-%d %H:%M:%S %Z')}, load avg {_load()}")
     return 0
 
