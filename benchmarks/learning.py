@@ -1,10 +1,12 @@
 """Learning check (run by hand, not in CI): does the trainer produce a useful driver?
 
-Mode ``cpu`` (default): trains ``bsdqn`` at ``cpu`` scale (state observations),
-evaluates every policy snapshot with no perturbation, and compares it with the
-scripted driver on the same evaluation episodes. Pass criteria (issue #4): an
-average total progress per episode of at least 80% of the scripted driver's,
-with a catastrophe reward per episode of at least -0.25.
+Mode ``cpu`` (default): trains ``bsdqn`` at ``cpu`` scale (state observations;
+``--scale paper_state`` for the reproduction's preset), evaluates every policy
+snapshot with no perturbation, and compares it with the scripted limit driver
+on the same evaluation episodes. Pass criterion (issue #13, the physics with a
+speed-versus-risk trade-off): the final snapshot's total progress per episode
+is at least 70% of the scripted limit driver's. The catastrophe reward is
+printed beside it (the limit driver itself crashes in some episodes).
 
 Mode ``pixels``: the ``paper`` pixel configuration shortened to fit a session
 (``--steps``), showing that the TD loss falls and the return rises above the
@@ -57,6 +59,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--mode", choices=("cpu", "pixels"), default="cpu")
     p.add_argument("--config", default="bsdqn")
+    p.add_argument("--scale", default="cpu", help="state preset for --mode cpu: cpu or paper_state")
     p.add_argument("--steps", type=int, default=None, help="override train.total_steps")
     p.add_argument("--set", dest="overrides", action="append", default=[])
     p.add_argument("--out", default=None)
@@ -67,7 +70,7 @@ def main() -> int:
     if args.steps:
         overrides.append(f"train.total_steps={args.steps}")
     if args.mode == "cpu":
-        config = load_config(args.config, "cpu", overrides)
+        config = load_config(args.config, args.scale, overrides)
     else:
         # The paper's pixel configuration, shortened: same network, k, lr, batch, replay size.
         steps = args.steps or 40_000
@@ -93,9 +96,10 @@ def main() -> int:
     final = none[-1]
     metrics = read_metrics(out)
 
-    lines = [f"# Learning check: `{config.name}` at `{args.mode}` scale", ""]
+    lines = [f"# Learning check: `{config.name}` at `{config.scale}` scale", ""]
     lines.append(f"Run {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC on {_machine()}.")
     lines.append(f"Command: `python benchmarks/learning.py --mode {args.mode} --config {args.config}"
+                 + (f" --scale {args.scale}" if args.scale != "cpu" else "")
                  + (f" --steps {args.steps}" if args.steps else "")
                  + "".join(f" --set {o}" for o in args.overrides) + "`.")
     lines.append(f"Training: {config.train.total_steps:,} env steps ({config.env.num_envs} envs, "
@@ -119,10 +123,11 @@ def main() -> int:
     lines.append("")
     if args.mode == "cpu":
         ratio = final["total_progress"] / ref["total_progress"]
-        ok = ratio >= 0.8 and final["catastrophe"] >= -0.25
-        lines.append(f"Final snapshot: {100 * ratio:.0f}% of the scripted driver's total progress, "
-                     f"catastrophe {final['catastrophe']:.2f} per episode: "
-                     f"criterion (>= 80% and >= -0.25) **{'met' if ok else 'not met'}**.")
+        ok = ratio >= 0.7
+        lines.append(f"Final snapshot: {100 * ratio:.0f}% of the scripted limit driver's total progress "
+                     f"(criterion >= 70%: **{'met' if ok else 'not met'}**), catastrophe "
+                     f"{final['catastrophe']:.2f} per episode against the limit driver's "
+                     f"{ref['catastrophe']:.2f}.")
     else:
         pts = [(r["step"], r["protagonist_loss"]) for r in metrics if r.get("protagonist_loss") is not None]
         peak = max(pts, key=lambda p: p[1])
@@ -136,8 +141,9 @@ def main() -> int:
     lines.append("|---|---|---|")
     for r in none:
         lines.append(f"| {r['step']:,} | {r['total_progress']:.1f} | {r['catastrophe']:.2f} |")
-    doc = Path(args.doc or f"docs/learning_{args.mode}.md")
-    fig = doc.parent / "img" / f"learning_{args.mode}_{config.name}.png"
+    tag = args.mode if config.scale in ("cpu", "paper") else config.scale
+    doc = Path(args.doc or f"docs/learning_{tag}.md")
+    fig = doc.parent / "img" / f"learning_{tag}_{config.name}.png"
     figures.plot_training_curves(metrics, fig)
     lines += ["", f"![training curve](img/{fig.name})", ""]
     doc.parent.mkdir(parents=True, exist_ok=True)

@@ -1,5 +1,5 @@
 # The paper's schedule and step counts (Sec. V-B) with state observations, sized so that
-# `reproduce` runs 6 configs x 5 seeds on a 2-core CPU in about two hours
+# `reproduce` runs 6 configs x 5 seeds on a 2-core CPU in under two hours
 # (docs/performance.md). Sizes only; the algorithm is the paper's. The MLP torso is sized
 # for the 12-float state, not for pixels.
 env:
@@ -7,11 +7,11 @@ env:
   num_envs: 16
   max_steps: 1000
 protagonist:
-  mlp_features: [64]
-  hidden: 64
+  mlp_features: [128]   # [64] + 64 was faster but reached 63% of the limit driver's
+  hidden: 128           # progress (docs/learning_paper_state.md); [128] + 128 reached 83%
 adversary:
-  mlp_features: [64]
-  hidden: 64
+  mlp_features: [128]
+  hidden: 128
 schedule:
   xi: 550000
 train:
