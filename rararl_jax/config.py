@@ -32,6 +32,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from rararl_jax.config_checks import ConfigError, coerce as _coerce, validate
+
 CONFIG_NAMES = (
     "dqn",
     "bsdqn",
@@ -46,19 +48,6 @@ SCALE_NAMES = ("paper", "paper_state", "cpu", "smoke")
 
 CONFIG_DIR = importlib.resources.files("rararl_jax.configs")
 """The YAML files: the repository's ``configs/``, installed as the package ``rararl_jax.configs``."""
-
-
-class ConfigError(ValueError):
-    """A configuration problem, described in one line."""
-
-
-# Allowed values of the string fields, checked on every load.
-_CHOICES = {
-    "env.obs_type": ("pixels", "state"),
-    "env.view": ("first_person", "top_down"),
-    "schedule.perturbation": ("none", "random", "adversary"),
-    "schedule.protagonist": ("learned", "scripted"),
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,52 +244,6 @@ SCALE_KEYS = frozenset(
 )
 
 
-def _type_name(tp: Any) -> str:
-    if tp is float:
-        return "a number"
-    if tp is int:
-        return "an integer"
-    if tp is str:
-        return "a string"
-    if tp is bool:
-        return "true/false"
-    return "a list of integers"
-
-
-def _coerce(key: str, tp: Any, value: Any) -> Any:
-    """Check ``value`` against the field type ``tp``; return it in canonical form."""
-    bad = ConfigError(f"config key '{key}' must be {_type_name(tp)}, got {value!r}")
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise bad
-        allowed = _CHOICES.get(key)
-        if allowed is not None and value not in allowed:
-            raise ConfigError(
-                f"config key '{key}' must be one of {', '.join(allowed)}; got {value!r}"
-            )
-        return value
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        if not isinstance(value, (list, tuple)) or not all(
-            isinstance(v, int) and not isinstance(v, bool) for v in value
-        ):
-            raise bad
-        return tuple(value)
-    raise TypeError(f"unsupported config field type {tp!r} for {key}")  # pragma: no cover
-
-
 def _field_types(cls: type) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
@@ -343,107 +286,6 @@ def _apply(config: Config, updates: Mapping[str, Any], *, source: str,
             changes[key] = _coerce(full, types_[key], value)
         top[section] = dataclasses.replace(getattr(config, section), **changes)
     return dataclasses.replace(config, **top)
-
-
-def validate(config: Config) -> Config:
-    """Check values that each field's type cannot express; return ``config``.
-
-    Raises:
-      ConfigError: naming the first offending key.
-    """
-    positive = {
-        "env.max_steps": config.env.max_steps,
-        "env.num_envs": config.env.num_envs,
-        "schedule.m": config.schedule.m,
-        "train.total_steps": config.train.total_steps,
-        "train.batch_size": config.train.batch_size,
-        "train.replay_capacity": config.train.replay_capacity,
-        "train.train_every": config.train.train_every,
-        "train.target_period": config.train.target_period,
-        "train.chunk_steps": config.train.chunk_steps,
-        "train.snapshot_every": config.train.snapshot_every,
-        "train.keep_checkpoints": config.train.keep_checkpoints,
-        "eval.episodes": config.eval.episodes,
-        "eval.max_steps": config.eval.max_steps,
-        "eval.perturb_every": config.eval.perturb_every,
-    }
-    for agent in ("protagonist", "adversary"):
-        a = getattr(config, agent)
-        positive[f"{agent}.num_heads"] = a.num_heads
-        positive[f"{agent}.heads_per_update"] = a.heads_per_update
-        positive[f"{agent}.hidden"] = a.hidden
-        for i, width in enumerate(a.mlp_features):
-            positive[f"{agent}.mlp_features[{i}]"] = width
-        if a.heads_per_update > a.num_heads:
-            raise ConfigError(
-                f"config key '{agent}.heads_per_update' must be <= {agent}.num_heads "
-                f"({a.num_heads}); got {a.heads_per_update}"
-            )
-        if a.learning_rate <= 0:
-            raise ConfigError(f"config key '{agent}.learning_rate' must be > 0; got {a.learning_rate}")
-        if a.mask_rate <= 0:
-            raise ConfigError(f"config key '{agent}.mask_rate' must be > 0; got {a.mask_rate}")
-        if a.risk_lambda < 0:
-            raise ConfigError(f"config key '{agent}.risk_lambda' must be >= 0; got {a.risk_lambda}")
-    for key, value in positive.items():
-        if value <= 0:
-            raise ConfigError(f"config key '{key}' must be > 0; got {value}")
-    nonneg = {
-        "seed": config.seed,
-        "schedule.xi": config.schedule.xi,
-        "schedule.n": config.schedule.n,
-        "train.learning_starts": config.train.learning_starts,
-        "train.eps_begin": config.train.eps_begin,
-        "train.adversary_eps_begin": config.train.adversary_eps_begin,
-        "train.frame_capacity": config.train.frame_capacity,
-        "train.checkpoint_every": config.train.checkpoint_every,
-    }
-    for key, value in nonneg.items():
-        if value < 0:
-            raise ConfigError(f"config key '{key}' must be >= 0; got {value}")
-    if config.perturbs and config.schedule.n == 0:
-        raise ConfigError("config key 'schedule.n' must be > 0 when schedule.perturbation is not none")
-    if not 0.0 < config.train.gamma <= 1.0:
-        raise ConfigError(f"config key 'train.gamma' must be in (0, 1]; got {config.train.gamma}")
-    for key in ("eps_start", "eps_end"):
-        value = getattr(config.train, key)
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"config key 'train.{key}' must be in [0, 1]; got {value}")
-    for prefix in ("", "adversary_"):
-        begin, finish = getattr(config.train, f"{prefix}eps_begin"), getattr(config.train, f"{prefix}eps_finish")
-        if finish <= begin:
-            raise ConfigError(
-                f"config key 'train.{prefix}eps_finish' must be > train.{prefix}eps_begin ({begin}); got {finish}"
-            )
-    _validate_turns(config)
-    n = config.env.num_envs
-    if n % config.train.train_every and config.train.train_every % n:
-        raise ConfigError(
-            f"config key 'env.num_envs' ({n}) must be a multiple or a divisor of "
-            f"train.train_every ({config.train.train_every})"
-        )
-    frames = config.train.frame_capacity
-    if frames and frames // n < 4 * config.horizon + 8:
-        raise ConfigError(
-            f"config key 'train.frame_capacity' ({frames}) is too small for {n} envs: "
-            f"need 0 (derived) or at least {(4 * config.horizon + 8) * n}"
-        )
-    if config.train.batch_size > config.train.replay_capacity:
-        raise ConfigError("config key 'train.batch_size' must be <= train.replay_capacity")
-    return config
-
-
-def _validate_turns(config: Config) -> None:
-    """Who learns, and the adversary's exploration ending inside the run (its clock starts at xi)."""
-    if not config.learns_protagonist and not config.learns_adversary:
-        raise ConfigError("config key 'schedule.protagonist' is scripted, so schedule.perturbation must be "
-                          "adversary (a learned adversary): otherwise nothing learns")
-    xi, total, finish = config.schedule.xi, config.train.total_steps, config.train.adversary_eps_finish
-    if config.learns_adversary and xi < total and xi + finish > total:
-        raise ConfigError(
-            f"config key 'train.adversary_eps_finish' ({finish}) counts env steps from the adversary's first "
-            f"turn (schedule.xi = {xi}) and must end inside the run: at most train.total_steps - xi = {total - xi}"
-        )
 
 
 class _Loader(yaml.SafeLoader):

@@ -105,17 +105,41 @@ def write_index(
     out_dir = os.fspath(out_dir)
     os.makedirs(out_dir, exist_ok=True)
     meta = dict(meta)
+    scale, seeds = meta.get("scale", "unknown"), meta.get("seeds", "unknown")
+    lines = ["# RARARL reproduction report", ""]
+    metadata = _metadata_lines(meta)  # pops date, machine, wall time and notes
+    lines += [_run_line({"scale": scale, "seeds": seeds, **meta}) + ".", ""]
+    lines += _claims_lines(claims)
+    lines += _table_lines(table, powered, descriptions, scale, seeds)
+    lines += ["## Figures", ""]
+    for caption, p in figures.items():
+        rel = os.path.relpath(os.path.abspath(p), os.path.abspath(out_dir)).replace(os.sep, "/")
+        lines += [f"### {caption}", "", f"![{caption}]({rel})", ""]
+    lines += metadata
+    path = os.path.join(out_dir, "index.md")
+    with open(path, "w", encoding="utf-8") as f:
+        f.write("\n".join(lines) + "\n")
+    return path
+
+
+def _metadata_lines(meta: dict) -> list[str]:
+    """The report's Metadata section; pops the keys it formats from ``meta``."""
     date = meta.pop("date", None) or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     machine = meta.pop("machine", None) or f"{platform.node()} ({platform.platform()}, {os.cpu_count()} CPUs)"
     wall = meta.pop("wall_time_s", None)
     wall = _fmt_wall(wall) if wall is not None else meta.pop("wall_time", "unknown")
     meta.pop("wall_time", None)
-    scale = meta.get("scale", "unknown")
-    seeds = meta.get("seeds", "unknown")
     notes = meta.pop("notes", None)
+    lines = ["## Metadata", "", f"- date: {date}", f"- machine: {machine}", f"- wall time: {wall}"]
+    lines += [f"- {k}: {v}" for k, v in meta.items() if k not in ("date", "machine")]
+    if notes:
+        lines.append("- notes:")
+        lines += [f"  - {n}" for n in ([notes] if isinstance(notes, str) else notes)]
+    return lines
 
-    lines = ["# RARARL reproduction report", "", _run_line({"scale": scale, "seeds": seeds, **meta}) + ".", ""]
-    lines += ["## Claims", ""]
+
+def _claims_lines(claims: Sequence[Mapping[str, Any]]) -> list[str]:
+    lines = ["## Claims", ""]
     if claims and "verdict" in claims[0]:
         lines += [f"Each seed's catastrophe reward averaged over its last {power.WINDOW} snapshots; "
                   "differences paired over seeds with 95% bootstrap intervals; **holds** when the whole "
@@ -124,7 +148,12 @@ def write_index(
     for c in claims:
         lines.append(f"- **{_holds_word(c)}** — {c['claim']}  ")
         lines.append(f"  Evidence: {c['evidence']}")
-    lines.append("")
+    return lines + [""]
+
+
+def _table_lines(table, powered, descriptions, scale, seeds) -> list[str]:
+    """The powered tables (if any), Table 1 in the paper's form and the test conditions."""
+    lines = []
     if powered:
         lines += [f"## Table 1, powered: mean of the last {power.WINDOW} snapshots", "",
                   "Seed mean [95% bootstrap interval over seeds] · share of episodes with a crash. "
@@ -138,21 +167,7 @@ def write_index(
     if descriptions:
         lines += ["Test conditions:", ""] + [f"- {report.CONDITION_LABELS.get(c, c)}: {d}"
                                              for c, d in descriptions.items()] + [""]
-    lines += ["## Figures", ""]
-    for caption, p in figures.items():
-        rel = os.path.relpath(os.path.abspath(p), os.path.abspath(out_dir)).replace(os.sep, "/")
-        lines += [f"### {caption}", "", f"![{caption}]({rel})", ""]
-    lines += ["## Metadata", "", f"- date: {date}", f"- machine: {machine}", f"- wall time: {wall}"]
-    for k, v in meta.items():
-        lines.append(f"- {k}: {v}")
-    if notes:
-        lines.append("- notes:")
-        for n in [notes] if isinstance(notes, str) else notes:
-            lines.append(f"  - {n}")
-    path = os.path.join(out_dir, "index.md")
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
-    return path
+    return lines
 
 
 def _short_claim(c: Mapping[str, Any]) -> str:
