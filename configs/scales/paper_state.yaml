@@ -7,11 +7,11 @@ env:
   num_envs: 16
   max_steps: 1000
 protagonist:
-  mlp_features: [128]   # [64] + 64 was faster but reached 63% of the limit driver's
-  hidden: 128           # progress (docs/learning_paper_state.md); [128] + 128 reached 83%
-adversary:
-  mlp_features: [128]
-  hidden: 128
+  mlp_features: [64]    # [128] + 128 learns better (83% of the limit driver's progress
+  hidden: 64            # against 63%, docs/learning_paper_state.md) but trains ~2x slower:
+adversary:              # 6 configs x 5 seeds would take ~2 h instead of ~1 h (docs/performance.md)
+  mlp_features: [64]
+  hidden: 64
 schedule:
   xi: 550000
 train:
