@@ -39,10 +39,11 @@ def test_scripted_driver_has_no_catastrophe_unperturbed(env):
 
 
 def test_wall_seeker_as_adversary_is_worse_than_random():
-    """Full 1000-step episodes (the premise is statistical: tests/test_premise.py has it with 256)."""
+    """Full 1000-step episodes, 64 of them (the premise is statistical: with 16 the two tied at
+    -1.25; tests/test_premise.py has it with 256, benchmarks/premise.py with 512)."""
     env = make_env("michigan", obs_type="state", max_steps=1000)
     driver = ev.scripted_actor(scripted_driver, env)
-    rand, seek = (ev.evaluate_actors(env, driver, pert, num_episodes=16, max_steps=1000)
+    rand, seek = (ev.evaluate_actors(env, driver, pert, num_episodes=64, max_steps=1000)
                   for pert in (ev.random_actor(), ev.scripted_actor(wall_seeker, env)))
     # one perturbation after every 10 protagonist steps
     assert abs(rand["perturbations"] - 1000 / 11) <= 1
