@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 from rararl_jax.checkpoint import CheckpointError
 from rararl_jax.config import CONFIG_NAMES, REFERENCE_CONFIGS, SCALE_NAMES, ConfigError, load_config
-from rararl_jax.rundir import RunError
+from rararl_jax.rundir import RunDir, RunError, check_writable_file
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
@@ -102,10 +102,13 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
     def go() -> int:
         from rararl_jax._xla import enable_compilation_cache
 
-        enable_compilation_cache()
+        # Every input is checked before the evaluation compiles and runs.
+        run = RunDir(args.run_dir)
+        run.config()  # FileNotFoundError unless it is a run directory
+        out = check_writable_file(args.out or run.path / "eval.json")
         adv = ev.load_adversary(args.adversary) if args.adversary else None
-        rows = ev.evaluate_run(args.run_dir, adv, all_snapshots=args.all_snapshots)
-        out = Path(args.out) if args.out else Path(args.run_dir) / "eval.json"
+        enable_compilation_cache()
+        rows = ev.evaluate_run(run.path, adv, all_snapshots=args.all_snapshots)
         out.write_text(json.dumps(rows, indent=1))
         print(ev.format_table(rows))
         print(f"wrote {out}")

@@ -55,7 +55,7 @@ from rararl_jax.config import Config, ConfigError
 from rararl_jax.env import make_env, scripted
 from rararl_jax.episodes import EVAL_SEED, EpisodeMetrics, Recording, run_episodes, start_keys  # re-exported
 from rararl_jax.rollout import Actor, random_actor, scripted_actor  # re-exported: the evaluator's actors
-from rararl_jax.rundir import RunDir
+from rararl_jax.rundir import RunDir, RunError
 
 CONDITIONS = ("none", "random", "adversarial")
 # Scripted adversaries usable wherever a trained one is (``--adversary NAME``).
@@ -314,11 +314,18 @@ def run_hparams(run: RunDir, config: Config | None = None) -> dict[str, build.Ag
 
 
 def final_adversary(run_dir: str | Path, seed_index: int = 0) -> TrainedAgent:
-    """The trained adversary of a run's last snapshot (one seed), with the lambda that seed trained with."""
+    """The trained adversary of a run's last snapshot (one seed), with the lambda that seed trained with.
+
+    Raises:
+      RunError: the run's config has no learned adversary.
+      FileNotFoundError: ``run_dir`` is not a run directory, or has no snapshots.
+    """
     run = RunDir(run_dir)
     config = run.config()
     if not config.learns_adversary:
-        raise ValueError(f"{run_dir} ({config.name}) has no learned adversary")
+        raise RunError(f"{run_dir} is a {config.name} run, which has no learned adversary "
+                       f"(give a run of a config with schedule.perturbation: adversary, or one of: "
+                       f"{', '.join(SCRIPTED_ADVERSARIES)})")
     step = run.snapshot_list()[-1][0] if run.snapshot_list() else None
     params = run.load_snapshot()["adversary"]
     lam = run_hparams(run, config)["adversary"].risk_lambda[seed_index]

@@ -190,9 +190,29 @@ class RunDir:
         self.metrics_file.write_text("".join(line + "\n" for line in keep))
 
 
+def check_writable_file(path: str | Path) -> Path:
+    """RunError unless ``path`` can be written as a file (not a folder; its folder exists and is writable).
+
+    Nothing is created or changed: an output is checked before the work that produces it.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise RunError(f"output {path} is a directory; give a file path")
+    try:
+        if path.exists():
+            with path.open("a"):  # opening to append changes neither contents nor mtime
+                pass
+        else:
+            with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".write-test-"):
+                pass
+    except OSError as err:
+        raise RunError(f"output {path} is not writable ({err.strerror or err})") from None
+    return path
+
+
 def read_metrics(run_dir: str | Path) -> list[dict[str, Any]]:
     """All rows of ``RUN/metrics.jsonl``."""
     return RunDir(run_dir).read_metrics()
 
 
-__all__ = ["RunDir", "RunError", "final_step", "read_metrics"]
+__all__ = ["RunDir", "RunError", "check_writable_file", "final_step", "read_metrics"]

@@ -134,6 +134,36 @@ def test_evaluate_cli_errors_on_missing_run(tmp_path, capsys):
     assert "error: " in capsys.readouterr().err
 
 
+def _config_only_run(folder, name):
+    """A folder with only a config.yaml: enough for every check the evaluate CLI makes before evaluating
+    (anything that evaluated would fail on its missing snapshots with another message)."""
+    from rararl_jax.config import save_config
+
+    folder.mkdir(parents=True)
+    save_config(load_config(name, "smoke"), folder / "config.yaml")
+    return folder
+
+
+@pytest.mark.parametrize("case, message", [
+    ("adversary_without_one", "has no learned adversary"),
+    ("out_is_a_directory", "is a directory"),
+    ("out_not_writable", "is not writable"),
+])
+def test_evaluate_cli_bad_input_is_one_error_line_before_evaluating(tmp_path, capsys, case, message):
+    run = _config_only_run(tmp_path / "bsdqn", "bsdqn")
+    args = {
+        "adversary_without_one": [str(run), "--adversary", str(_config_only_run(tmp_path / "dqn", "dqn"))],
+        "out_is_a_directory": [str(run), "--out", str(tmp_path)],
+        "out_not_writable": [str(run), "--out", "/proc/eval.json"],
+    }[case]
+    assert evaluate_main(args) == 2
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], captured.err
+    assert captured.out == ""  # nothing was evaluated
+    assert not (run / "eval.json").exists()
+
+
 def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
     """Two seeds trained with lambda 0 and 1000: each is evaluated with its own lambda (hparams.json),
     exactly as if its config had said so, and not with the config's 0.1."""
