@@ -272,7 +272,12 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     With ``stress_every`` the same trained models are also evaluated with one
     perturbation after every ``stress_every`` protagonist actions (a denser
     attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``.
+
+    Raises:
+      ConfigError: ``stress_every`` is not a positive number (checked before anything runs).
     """
+    if stress_every is not None and stress_every < 1:
+        raise ConfigError(f"--stress-every must be a positive number of protagonist actions; got {stress_every}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     enable_compilation_cache()  # evaluation programs are cached too

@@ -129,6 +129,15 @@ def test_a_reproduction_folder_of_another_scale_is_refused(smoke_results, tmp_pa
     assert _listing(out / "runs" / "dqn") == _listing(smoke_results / "runs" / "dqn")
 
 
+@pytest.mark.parametrize("every", ["0", "-1"])
+def test_a_stress_every_below_one_is_refused_before_anything_runs(tmp_path, capsys, every):
+    out = tmp_path / "r"
+    assert reproduce_main(["--scale", "smoke", "--seeds", "1", "--out", str(out), "--stress-every", every]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: --stress-every must be a positive"), lines
+    assert not out.exists()
+
+
 def test_evaluation_cache_is_reused_only_with_the_same_settings(smoke_runs, tmp_path):
     run = smoke_runs / "bsdqn"
     lines: list[str] = []
