@@ -44,13 +44,15 @@ def train_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", default=None, help=f"one of: {', '.join(CONFIG_NAMES)}; or the reference "
                    f"{', '.join(REFERENCE_CONFIGS)} (an adversary trained against the scripted driver)")
-    p.add_argument("--scale", default="cpu", help=f"size preset: {', '.join(SCALE_NAMES)} (default cpu)")
-    p.add_argument("--seeds", type=int, default=1, help="number of seeds, vmapped (default 1)")
+    p.add_argument("--scale", default=None, help=f"size preset: {', '.join(SCALE_NAMES)} (default cpu)")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds, vmapped (default 1)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the config's, 0)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set train.total_steps=50000 (repeatable)")
     p.add_argument("--out", default=None, help="run directory (default runs/CONFIG-SCALE)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last checkpoint; only --set train.total_steps=N "
+                        "(more than the run's) may change, to extend it")
     p.add_argument("--max-chunks", type=int, default=None, help=argparse.SUPPRESS)
     return p
 
@@ -61,21 +63,22 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
     def go() -> int:
         from rararl_jax import figures
-        from rararl_jax.runner import run
+        from rararl_jax.runner import resume_changes, run
 
         if args.resume:
             if args.out is None:
                 raise ConfigError("--resume needs --out RUN_DIR")
-            config = None
-            if args.config is not None:
-                config = load_config(args.config, args.scale, args.overrides, seed=args.seed)
-            result = run(config, args.out, resume=True, max_chunks=args.max_chunks)
+            total = resume_changes(args.out, name=args.config, scale=args.scale, seed=args.seed,
+                                   num_seeds=args.seeds, overrides=args.overrides)
+            result = run(None, args.out, resume=True, total_steps=total, max_chunks=args.max_chunks)
+            if result.complete:
+                return 0  # run() said so, and how to extend it
         else:
             if args.config is None:
                 raise ConfigError(f"--config is required; one of: {', '.join(CONFIG_NAMES + REFERENCE_CONFIGS)}")
-            config = load_config(args.config, args.scale, args.overrides, seed=args.seed)
+            config = load_config(args.config, args.scale or "cpu", args.overrides, seed=args.seed)
             out = args.out or str(Path("runs") / f"{config.name}-{config.scale}")
-            result = run(config, out, num_seeds=args.seeds, max_chunks=args.max_chunks)
+            result = run(config, out, num_seeds=1 if args.seeds is None else args.seeds, max_chunks=args.max_chunks)
         if not result.interrupted:
             figures.plot_run(result.out_dir)
         print(f"outputs in {result.out_dir}: config.yaml, metrics.jsonl, checkpoints/, snapshots/"

@@ -524,6 +524,17 @@ def load_config(name: str, scale: str = "paper", overrides: typing.Sequence[str]
     return validate(config)
 
 
+def override(config: Config, overrides: typing.Sequence[str]) -> Config:
+    """``config`` with ``--set`` strings ``section.key=value`` applied, validated.
+
+    Raises:
+      ConfigError: unknown key, wrong type or impossible value.
+    """
+    for text in overrides:
+        config = _apply(config, parse_override(text), source=f"--set {text}")
+    return validate(config)
+
+
 def to_dict(config: Config) -> dict[str, Any]:
     """Plain nested dict of ``config`` (tuples as lists), for YAML/JSON."""
 
@@ -565,6 +576,7 @@ __all__ = [
     "TrainConfig",
     "load_config",
     "load_saved_config",
+    "override",
     "parse_override",
     "save_config",
     "to_dict",

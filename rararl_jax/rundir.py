@@ -137,6 +137,10 @@ class RunDir:
                 for k, v in _flat(jax.device_get(hparams)).items()}
         self.hparams_file.write_text(json.dumps(flat, indent=2))
 
+    def update_config(self, config: Config) -> None:
+        """Rewrite config.yaml (a resumed run extended to more steps)."""
+        save_config(config, self.config_file)
+
     def hparams(self, template: Any, num_seeds: int) -> Any:
         """The seeds' saved hparams in the structure of ``template`` (one run's values), leaves [S] float32.
 

@@ -15,14 +15,14 @@ import math
 import signal
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
 
 from rararl_jax import build, schedule, sweep
 from rararl_jax._xla import enable_compilation_cache
-from rararl_jax.config import Config, ConfigError
+from rararl_jax.config import Config, ConfigError, override, parse_override, validate
 from rararl_jax.rundir import RunDir, RunError, final_step
 from rararl_jax.train import AGENT_NAMES, TrainState, make_train, summarize_chunk
 
@@ -56,6 +56,7 @@ class RunResult:
     compile_seconds: float
     interrupted: bool
     chunks_done: int
+    complete: bool = False  # resumed a run that had already finished: nothing compiled or trained
 
 
 class _Interrupt:
@@ -139,7 +140,60 @@ def _progress_line(config: Config, chunk: int, n_chunks: int, rows: list[dict], 
     )
 
 
-def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int) -> tuple[Config, int]:
+RESUMABLE_KEY = "train.total_steps"
+"""The one config key a resume may change (raised: the run is extended)."""
+
+
+def _saved_num_seeds(run: RunDir, saved: Config) -> int:
+    return int(run.info().get("num_seeds", len(run.seeds(saved))))
+
+
+def resume_changes(out_dir: str | Path, *, name: str | None = None, scale: str | None = None,
+                   seed: int | None = None, num_seeds: int | None = None,
+                   overrides: Sequence[str] = ()) -> int | None:
+    """Check what a resume of ``out_dir`` was asked to change; the ``train.total_steps`` to extend it to, if any.
+
+    ``name``, ``scale``, ``seed`` and ``num_seeds`` (None: not given) must be the
+    saved run's; ``overrides`` (``--set`` strings) may only raise ``train.total_steps``.
+
+    Raises:
+      RunError: not a run directory, or something that cannot change on resume differs, named.
+      ConfigError: a malformed ``--set``, or a ``train.total_steps`` that does not extend the run.
+    """
+    run = RunDir(out_dir)
+    if not run.is_run():
+        raise RunError(f"cannot resume: {run.path} has no config.yaml (not a run directory)")
+    saved = run.config()
+    fixed = {"--config": (name, saved.name), "--scale": (scale, saved.scale), "--seed": (seed, saved.seed),
+             "--seeds": (num_seeds, _saved_num_seeds(run, saved))}
+    for flag, (given, kept) in fixed.items():
+        if given is not None and given != kept:
+            raise RunError(f"cannot resume with {flag} {given}: {run.path} is a run of {flag} {kept}, which cannot "
+                           f"change on resume (only --set {RESUMABLE_KEY}=N can, to extend the run)")
+    total = None
+    for text in overrides:
+        update = parse_override(text)
+        section, body = next(iter(update.items()))
+        key = f"{section}.{next(iter(body))}" if isinstance(body, dict) and body else section
+        if key != RESUMABLE_KEY:
+            raise RunError(f"cannot resume with --set {text}: {key} cannot change on resume "
+                           f"(only {RESUMABLE_KEY}, raised, to extend the run; saved config: {run.config_file})")
+        total = override(saved, [text]).train.total_steps
+    if total is not None:
+        _extended(saved, total)
+    return total
+
+
+def _extended(saved: Config, total_steps: int) -> Config:
+    """``saved`` with ``train.total_steps`` raised to ``total_steps``, validated (schedules must still fit)."""
+    if total_steps <= saved.train.total_steps:
+        raise ConfigError(f"cannot resume with {RESUMABLE_KEY}={total_steps}: to extend the run it must be greater "
+                          f"than the run's {saved.train.total_steps}")
+    return validate(dataclasses.replace(saved, train=dataclasses.replace(saved.train, total_steps=total_steps)))
+
+
+def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int | None,
+          total_steps: int | None) -> tuple[Config, int]:
     """Check the run directory for a fresh run or a resume; the config and seed count to run."""
     if resume:
         if not run.is_run():
@@ -147,12 +201,21 @@ def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int) -> t
         saved = run.config()
         if config is not None and config != saved:
             raise RunError(f"cannot resume: the given config differs from {run.config_file}")
-        config, num_seeds = saved, int(run.info().get("num_seeds", num_seeds))
+        kept = _saved_num_seeds(run, saved)
+        if num_seeds is not None and num_seeds != kept:
+            raise RunError(f"cannot resume with {num_seeds} seed(s): {run.path} is a run of {kept}, "
+                           "and the seeds cannot change on resume")
+        config, num_seeds = saved, kept
+        if total_steps is not None:
+            config = _extended(saved, total_steps)
     else:
         if config is None:
             raise ConfigError("a config is needed unless resuming")
+        if total_steps is not None:
+            raise ConfigError("total_steps is for extending a resumed run; set train.total_steps in the config")
         if run.has_checkpoints():
             raise RunError(f"{run.path} already holds checkpoints; pass --resume or choose another --out")
+        num_seeds = 1 if num_seeds is None else num_seeds
     run.check_writable()
     if num_seeds < 1:
         raise ConfigError(f"--seeds must be >= 1; got {num_seeds}")
@@ -193,7 +256,6 @@ def _start(config: Config, run: RunDir, fns: Any, num_seeds: int, resume: bool, 
         return state, 0, sharding is not None
     state, meta = checkpointer.restore(state)
     run.truncate_metrics(int(meta["chunk"]))
-    log(f"resumed {run.path} at chunk {int(meta['chunk'])} (step {meta['step']:,})")
     return sweep.shard(state, sharding), int(meta["chunk"]), sharding is not None
 
 
@@ -218,8 +280,9 @@ def run(
     config: Config | None,
     out_dir: str | Path,
     *,
-    num_seeds: int = 1,
+    num_seeds: int | None = None,
     resume: bool = False,
+    total_steps: int | None = None,
     log: Callable[[str], None] = print,
     max_chunks: int | None = None,
     hparams: Any = None,
@@ -230,8 +293,14 @@ def run(
       config: the run's config; with ``resume`` it may be None (read from
         ``out_dir/config.yaml``) and must otherwise equal the saved one.
       out_dir: run directory (created).
-      num_seeds: seeds ``config.seed .. config.seed + num_seeds - 1``, vmapped.
-      resume: continue from the latest complete checkpoint in ``out_dir``.
+      num_seeds: seeds ``config.seed .. config.seed + num_seeds - 1``, vmapped
+        (default 1; with ``resume``: the saved run's, which a given value must equal).
+      resume: continue from the latest complete checkpoint in ``out_dir``. A
+        run that is already complete is restored and returned without
+        compiling or training (``RunResult.complete``).
+      total_steps: with ``resume``, extend the run to this many env steps
+        (more than its saved ``train.total_steps``); config.yaml is updated
+        once its checkpoint has been restored.
       log: where progress lines go.
       max_chunks: stop after this many chunks in this call (for tests and
         notebooks; the run can be resumed later).
@@ -242,10 +311,21 @@ def run(
       RunError, ConfigError, CheckpointError: one-line descriptions.
     """
     run_dir = RunDir(out_dir)
-    config, num_seeds = _open(config, run_dir, resume, num_seeds)
+    config, num_seeds = _open(config, run_dir, resume, num_seeds, total_steps)
     fns = make_train(config)
     checkpointer = run_dir.checkpointer(config.train.keep_checkpoints)
     state, start_chunk, sharded = _start(config, run_dir, fns, num_seeds, resume, hparams, checkpointer, log)
+    if total_steps is not None:
+        run_dir.update_config(config)
+    if start_chunk >= config.num_chunks:
+        checkpointer.close()
+        log(f"[{config.name}] {run_dir.path} is complete at {final_step(config):,} steps; to train it further: "
+            f"--resume --out {run_dir.path} --set {RESUMABLE_KEY}=N (N > {config.train.total_steps:,})")
+        return RunResult(run_dir.path, state, [], 0.0, False, start_chunk, complete=True)
+    if resume:
+        step = start_chunk * config.chunk_iters * config.env.num_envs
+        log(f"resumed {run_dir.path} at chunk {start_chunk} (step {step:,})"
+            + (f"; extended to {final_step(config):,} steps" if total_steps is not None else ""))
     _, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
     compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, log)
     n_chunks, chunk, times, all_rows, interrupted = config.num_chunks, start_chunk, [], [], False
@@ -272,4 +352,4 @@ def run(
     return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
 
 
-__all__ = ["RunError", "RunResult", "policy_params", "run"]
+__all__ = ["RESUMABLE_KEY", "RunError", "RunResult", "policy_params", "resume_changes", "run"]

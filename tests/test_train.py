@@ -14,7 +14,7 @@ import pytest
 
 from rararl_jax import checkpoint as ckpt
 from rararl_jax.cli import train_main
-from rararl_jax.config import CONFIG_NAMES, load_config
+from rararl_jax.config import CONFIG_NAMES, load_config, load_saved_config
 from rararl_jax.rundir import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -154,6 +154,64 @@ def test_bad_input_gives_one_error_line(args, message):
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+
+
+def _config_only_run(folder: Path, name: str, overrides=()) -> Path:
+    """A run directory with only its config.yaml: every check of a resume's arguments happens before
+    the checkpoints are read (a resume that went further would fail on the missing checkpoint instead)."""
+    from rararl_jax.config import save_config
+
+    folder.mkdir(parents=True)
+    save_config(load_config(name, "smoke", overrides), folder / "config.yaml")
+    return folder
+
+
+@pytest.mark.parametrize(
+    "name, saved, args, message",
+    [
+        ("bsdqn", (), ["--set", "train.batch_size=16"], "train.batch_size cannot change on resume"),
+        ("bsdqn", (), ["--set", "train.total_steps=480"], "must be greater than the run's 480"),
+        ("bsdqn", (), ["--set", "train.total_steps=big"], "must be an integer"),
+        ("bsdqn", (), ["--seeds", "2"], "cannot resume with --seeds 2"),
+        ("bsdqn", (), ["--config", "dqn"], "cannot resume with --config dqn"),
+        ("bsdqn", (), ["--scale", "cpu"], "cannot resume with --scale cpu"),
+        # The extended config is validated: the adversary's exploration must still end inside the run.
+        ("bsdqnadv", ["train.total_steps=160"], ["--set", "train.total_steps=200"], "adversary_eps_finish"),
+    ],
+)
+def test_resume_refuses_what_cannot_change(tmp_path, capsys, name, saved, args, message):
+    run = _config_only_run(tmp_path / "run", name, saved)
+    before = (run / "config.yaml").read_text()
+    assert train_main(["--resume", "--out", str(run), *args]) == 2
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], captured.err
+    assert captured.out == "" and (run / "config.yaml").read_text() == before
+
+
+def test_resuming_a_complete_run_says_so_and_extending_it_equals_a_longer_run(tmp_path, capsys):
+    """A finished run is not compiled again: one line says it is complete and how to extend it.
+    ``--set train.total_steps=N`` extends it, bit for bit the same as a run of N steps from the start."""
+    short, longer = tmp_path / "short", tmp_path / "long"
+    base = ["--config", "bsdqn", "--scale", "smoke"]
+    assert train_main(base + ["--set", "train.total_steps=160", "--out", str(short)]) == 0
+    capsys.readouterr()
+    assert train_main(["--resume", "--out", str(short)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and "is complete at 160 steps" in lines[0], lines
+    assert "--set train.total_steps=N" in lines[0]
+    assert len(read_metrics(short)) == 1
+    assert train_main(["--resume", "--out", str(short), "--set", "train.total_steps=320"]) == 0
+    out = capsys.readouterr().out
+    assert "extended to 320 steps" in out and "compiled train_chunk" in out
+    assert load_saved_config(short / "config.yaml") == load_config("bsdqn", "smoke", ["train.total_steps=320"])
+    assert [r["step"] for r in read_metrics(short)] == [160, 320]
+    assert train_main(base + ["--set", "train.total_steps=320", "--out", str(longer)]) == 0
+    for a, b in zip(_leaves(_final_params(longer)), _leaves(_final_params(short))):
+        np.testing.assert_array_equal(a, b)
+    drop = ("wall_seconds", "steps_per_s")
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]  # noqa: E731
+    assert strip(read_metrics(short)) == strip(read_metrics(longer))
 
 
 def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
