@@ -6,18 +6,21 @@
 * ``python -m rararl_jax.results [RESULTS_DIR] [--readme README.md]``
 
 (``train.py``, ``evaluate.py``, ``reproduce.py`` and ``results.py`` end in a two-line
-``__main__`` shim that calls the function here.) Every expected failure (bad
-config, unwritable output, missing or corrupt checkpoint) prints one
-``error: ...`` line on stderr and exits with status 2.
+``__main__`` shim that calls the function here through :func:`exit_with`.) Every
+expected failure (bad config, unwritable output, missing or corrupt checkpoint)
+prints one ``error: ...`` line on stderr and exits with status 2; a Ctrl-C that
+stops a command before it is done prints one line and exits with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, NoReturn, Sequence
 
 from rararl_jax.checkpoint import CheckpointError
 from rararl_jax.config import CONFIG_NAMES, REFERENCE_CONFIGS, SCALE_NAMES, ConfigError, load_config
@@ -28,13 +31,47 @@ EXIT_INTERRUPTED = 130
 EXPECTED_ERRORS = (ConfigError, RunError, CheckpointError, FileNotFoundError)
 
 
-def guard(fn: Callable[[], int]) -> int:
-    """Run ``fn``; an expected error becomes one ``error:`` line and exit status 2."""
+def _ignore_sigint() -> Any:
+    """Ignore Ctrl-C from now on (a second one while cleaning up); the previous handler (None: not settable)."""
+    try:
+        return signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        return None
+
+
+def guard(fn: Callable[[], int], interrupted: Callable[[], str] = lambda: "interrupted") -> int:
+    """Run ``fn``; an expected error becomes one ``error:`` line and exit status 2, a Ctrl-C
+    (KeyboardInterrupt, at any point) the one line ``interrupted()`` and exit status 130."""
     try:
         return fn()
     except EXPECTED_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_ERROR
+    except KeyboardInterrupt:
+        old = _ignore_sigint()
+        try:
+            print(interrupted(), file=sys.stderr)
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGINT, old)
+        return EXIT_INTERRUPTED
+
+
+def exit_with(main: Callable[[], int]) -> NoReturn:
+    """What each module's ``__main__`` shim calls: exit with ``main()``'s status.
+
+    After an interrupt the process ends at once (``os._exit``, streams flushed,
+    further Ctrl-C ignored): everything worth keeping is on disk already (a
+    checkpoint or snapshot is committed atomically or not at all), and a normal
+    interpreter shutdown would wait for, or crash in, XLA's compile threads.
+    """
+    rc = main()
+    if rc == EXIT_INTERRUPTED:
+        _ignore_sigint()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    raise SystemExit(rc)
 
 
 def train_parser() -> argparse.ArgumentParser:
@@ -60,6 +97,12 @@ def train_parser() -> argparse.ArgumentParser:
 def train_main(argv: Sequence[str] | None = None) -> int:
     """``python -m rararl_jax.train``: train (or resume) one run, then draw its training.png."""
     args = train_parser().parse_args(argv)
+    out_dir: list[str] = [args.out] if args.out else []
+
+    def interrupted() -> str:
+        if out_dir and RunDir(out_dir[0]).has_checkpoints():
+            return f"interrupted; resume with --resume --out {out_dir[0]}"
+        return "interrupted before the first checkpoint; nothing to resume (run the same command again)"
 
     def go() -> int:
         from rararl_jax import figures
@@ -78,6 +121,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 raise ConfigError(f"--config is required; one of: {', '.join(CONFIG_NAMES + REFERENCE_CONFIGS)}")
             config = load_config(args.config, args.scale or "cpu", args.overrides, seed=args.seed)
             out = args.out or str(Path("runs") / f"{config.name}-{config.scale}")
+            out_dir[:] = [out]
             result = run(config, out, num_seeds=1 if args.seeds is None else args.seeds, max_chunks=args.max_chunks)
         if not result.interrupted:
             figures.plot_run(result.out_dir)
@@ -85,7 +129,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
               + ("" if result.interrupted else ", training.png"))
         return EXIT_INTERRUPTED if result.interrupted else 0
 
-    return guard(go)
+    return guard(go, interrupted)
 
 
 def evaluate_main(argv: Sequence[str] | None = None) -> int:
@@ -142,7 +186,7 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
                           stress_every=args.stress_every)
         return EXIT_INTERRUPTED if index is None else 0
 
-    return guard(go)
+    return guard(go, lambda: "interrupted; run the same command again to resume")
 
 
 def results_main(argv: Sequence[str] | None = None) -> int:

@@ -437,6 +437,6 @@ __all__ = [
 ]
 
 if __name__ == "__main__":  # ``python -m rararl_jax.evaluate``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import evaluate_main
+    from rararl_jax.cli import exit_with, evaluate_main
 
-    raise SystemExit(evaluate_main())
+    exit_with(evaluate_main)

@@ -335,6 +335,6 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
 
 
 if __name__ == "__main__":  # ``python -m rararl_jax.reproduce``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import reproduce_main
+    from rararl_jax.cli import exit_with, reproduce_main
 
-    raise SystemExit(reproduce_main())
+    exit_with(reproduce_main)

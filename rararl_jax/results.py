@@ -224,6 +224,6 @@ def update_readme(readme: str | os.PathLike, results_dir: str | os.PathLike, lin
 __all__ = ["README_MARK", "readme_section", "update_readme", "write_index", "write_results_json"]
 
 if __name__ == "__main__":  # ``python -m rararl_jax.results``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import results_main
+    from rararl_jax.cli import exit_with, results_main
 
-    raise SystemExit(results_main())
+    exit_with(results_main)

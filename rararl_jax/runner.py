@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -222,13 +223,38 @@ def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int | Non
     return config, num_seeds
 
 
+def _in_thread(fn: Callable[[], Any]) -> Any:
+    """``fn()``, run in a worker thread so that a Ctrl-C reaches the main thread at once.
+
+    A long XLA compile holds the main thread in C++, where Python only sees a
+    Ctrl-C once it returns; waiting on a thread instead raises the
+    KeyboardInterrupt right away (the CLI then exits; the abandoned compile
+    thread is a daemon and dies with the process).
+    """
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as err:  # noqa: BLE001 (re-raised in the caller's thread)
+            box["error"] = err
+
+    worker = threading.Thread(target=target, name="rararl-compile", daemon=True)
+    worker.start()
+    while worker.is_alive():
+        worker.join(0.1)
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
 def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, sharded: bool,
              log: Callable[[str], None]) -> tuple[Any, float]:
     """Compile the seed-vmapped chunk (from JAX's persistent cache when it is there); the time taken."""
     cache = enable_compilation_cache()
     files_before = _count_files(cache)
     t0 = time.perf_counter()
-    compiled = chunk_v.lower(state).compile()
+    compiled = _in_thread(lambda: chunk_v.lower(state).compile())
     compile_s = time.perf_counter() - t0
     cached = cache is not None and _count_files(cache) == files_before
     log(f"[{config.name}] compiled train_chunk in {compile_s:.1f}s "

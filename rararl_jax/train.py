@@ -333,6 +333,6 @@ __all__ = ["AGENT_NAMES", "ChunkMetrics", "Counters", "LearnMetrics", "TrainFns"
            "make_train", "summarize_chunk"]
 
 if __name__ == "__main__":  # ``python -m rararl_jax.train``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import train_main
+    from rararl_jax.cli import exit_with, train_main
 
-    raise SystemExit(train_main())
+    exit_with(train_main)

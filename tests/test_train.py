@@ -296,6 +296,42 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     assert len(rows) == done + 1 and rows[-1]["chunk"] == done + 1
 
 
+def test_ctrl_c_during_the_first_compile_exits_quietly(tmp_path):
+    """Two Ctrl-C while train_chunk compiles (an empty compilation cache, so it compiles afresh):
+    status 130, one line, no traceback, promptly (not only once the compile is done)."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    env = dict(os.environ, RARARL_CACHE_DIR=str(tmp_path / "xla-cache"))
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "rararl_jax.train", "--config", "bsdqn", "--scale", "smoke",
+         "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        # A shell that runs pytest in the background starts it with SIGINT ignored, and an ignored
+        # signal stays ignored in a child: give the trainer the terminal's default, as a user has.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    deadline = time.time() + 120
+    while not (out / "run.json").exists():  # written just before the compile starts
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    for _ in range(2):
+        try:
+            proc.send_signal(signal.SIGINT)
+        except ProcessLookupError:  # already gone after the first
+            break
+        time.sleep(0.2)
+    sent = time.time()
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr + stdout and "compiled train_chunk" not in stdout, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("interrupted"), stderr
+    assert time.time() - sent < 10
+
+
 def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
     """The pixel trainer writes ``env.frame(state)`` (the stack's last three
     channels) into the replay: after a chunk, each env's newest replay frame
