@@ -43,6 +43,21 @@ def _fmt_time(seconds: float) -> str:
     return f"{h}h{m:02d}m" if h else (f"{m}m{s:02d}s" if m else f"{s}s")
 
 
+def eta_seconds(chunk_seconds: Sequence[float], chunks_left: int, window: int = 5) -> float:
+    """Seconds the remaining ``chunks_left`` chunks should take, from this call's chunk times so far.
+
+    The mean of the latest ``window`` chunk times, leaving out the first chunk
+    whenever a later one has been timed: the first call of the compiled chunk
+    also pays one-time costs (buffers allocated, thread pools and caches warmed),
+    and its time is no guide to the others. With only the first chunk timed,
+    that time is all there is. NaN before any chunk.
+    """
+    if chunks_left <= 0:
+        return 0.0
+    timed = list(chunk_seconds[1:] if len(chunk_seconds) > 1 else chunk_seconds)[-window:]
+    return float(np.mean(timed)) * chunks_left if timed else float("nan")
+
+
 def _fmt(x: float | None, spec: str = ".2f") -> str:
     return format(x, spec) if x is not None and math.isfinite(x) else "-"
 
@@ -367,7 +382,7 @@ def run(
             rows = _rows(config, fns.agents, chunk, host, times[-1], sps, num_seeds)
             run_dir.append_metrics(rows)
             all_rows.extend(rows)
-            log(_progress_line(config, chunk, n_chunks, rows, float(np.mean(times[-5:])) * (n_chunks - chunk)))
+            log(_progress_line(config, chunk, n_chunks, rows, eta_seconds(times, n_chunks - chunk)))
             last = chunk == n_chunks or (max_chunks is not None and chunk - start_chunk >= max_chunks)
             _save(config, run_dir, checkpointer, state, chunk, rows[0]["step"], num_seeds, last or stop.requested)
             if stop.requested:
@@ -378,4 +393,4 @@ def run(
     return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
 
 
-__all__ = ["RESUMABLE_KEY", "RunError", "RunResult", "policy_params", "resume_changes", "run"]
+__all__ = ["RESUMABLE_KEY", "RunError", "RunResult", "eta_seconds", "policy_params", "resume_changes", "run"]

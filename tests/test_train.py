@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -330,6 +331,19 @@ def test_ctrl_c_during_the_first_compile_exits_quietly(tmp_path):
     lines = [ln for ln in stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("interrupted"), stderr
     assert time.time() - sent < 10
+
+
+def test_the_eta_leaves_out_the_first_chunk_once_later_ones_are_timed():
+    from rararl_jax.runner import eta_seconds
+
+    # The first chunk of a call paid one-time costs (30 s); the others take 2 s each.
+    assert eta_seconds([30.0], 10) == pytest.approx(300.0)  # nothing better known yet
+    assert eta_seconds([30.0, 2.0], 10) == pytest.approx(20.0)
+    assert eta_seconds([30.0, 2.0, 4.0], 5) == pytest.approx(15.0)
+    # The latest `window` chunks after the first: speed changes (e.g. the perturbation phase) show.
+    assert eta_seconds([30.0, 1.0, 1.0, 3.0, 3.0], 2, window=2) == pytest.approx(6.0)
+    assert eta_seconds([30.0, 2.0], 0) == 0.0
+    assert math.isnan(eta_seconds([], 3))
 
 
 def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
