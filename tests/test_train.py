@@ -305,14 +305,17 @@ def test_ctrl_c_during_the_first_compile_exits_quietly(tmp_path):
 
     out = tmp_path / "run"
     env = dict(os.environ, RARARL_CACHE_DIR=str(tmp_path / "xla-cache"))
-    proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "rararl_jax.train", "--config", "bsdqn", "--scale", "smoke",
-         "--out", str(out)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-        # A shell that runs pytest in the background starts it with SIGINT ignored, and an ignored
-        # signal stays ignored in a child: give the trainer the terminal's default, as a user has.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    # A shell that runs pytest in the background starts it with SIGINT ignored, and an ignored signal
+    # stays ignored in a child; a handled one is reset to the default: the trainer gets it as a user does.
+    ours = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-u", "-m", "rararl_jax.train", "--config", "bsdqn", "--scale", "smoke",
+             "--out", str(out)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )
+    finally:
+        signal.signal(signal.SIGINT, ours)
     deadline = time.time() + 120
     while not (out / "run.json").exists():  # written just before the compile starts
         assert proc.poll() is None and time.time() < deadline, proc.communicate()
