@@ -6,35 +6,72 @@
 * ``python -m rararl_jax.results [RESULTS_DIR] [--readme README.md]``
 
 (``train.py``, ``evaluate.py``, ``reproduce.py`` and ``results.py`` end in a two-line
-``__main__`` shim that calls the function here.) Every expected failure (bad
-config, unwritable output, missing or corrupt checkpoint) prints one
-``error: ...`` line on stderr and exits with status 2.
+``__main__`` shim that calls the function here through :func:`exit_with`.) Every
+expected failure (bad config, unwritable output, missing or corrupt checkpoint)
+prints one ``error: ...`` line on stderr and exits with status 2; a Ctrl-C that
+stops a command before it is done prints one line and exits with status 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, NoReturn, Sequence
 
 from rararl_jax.checkpoint import CheckpointError
 from rararl_jax.config import CONFIG_NAMES, REFERENCE_CONFIGS, SCALE_NAMES, ConfigError, load_config
-from rararl_jax.rundir import RunError
+from rararl_jax.rundir import RunDir, RunError, check_writable_file
 
 EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
 EXPECTED_ERRORS = (ConfigError, RunError, CheckpointError, FileNotFoundError)
 
 
-def guard(fn: Callable[[], int]) -> int:
-    """Run ``fn``; an expected error becomes one ``error:`` line and exit status 2."""
+def _ignore_sigint() -> Any:
+    """Ignore Ctrl-C from now on (a second one while cleaning up); the previous handler (None: not settable)."""
+    try:
+        return signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        return None
+
+
+def guard(fn: Callable[[], int], interrupted: Callable[[], str] = lambda: "interrupted") -> int:
+    """Run ``fn``; an expected error becomes one ``error:`` line and exit status 2, a Ctrl-C
+    (KeyboardInterrupt, at any point) the one line ``interrupted()`` and exit status 130."""
     try:
         return fn()
     except EXPECTED_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
         return EXIT_ERROR
+    except KeyboardInterrupt:
+        old = _ignore_sigint()
+        try:
+            print(interrupted(), file=sys.stderr)
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGINT, old)
+        return EXIT_INTERRUPTED
+
+
+def exit_with(main: Callable[[], int]) -> NoReturn:
+    """What each module's ``__main__`` shim calls: exit with ``main()``'s status.
+
+    After an interrupt the process ends at once (``os._exit``, streams flushed,
+    further Ctrl-C ignored): everything worth keeping is on disk already (a
+    checkpoint or snapshot is committed atomically or not at all), and a normal
+    interpreter shutdown would wait for, or crash in, XLA's compile threads.
+    """
+    rc = main()
+    if rc == EXIT_INTERRUPTED:
+        _ignore_sigint()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    raise SystemExit(rc)
 
 
 def train_parser() -> argparse.ArgumentParser:
@@ -44,13 +81,15 @@ def train_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", default=None, help=f"one of: {', '.join(CONFIG_NAMES)}; or the reference "
                    f"{', '.join(REFERENCE_CONFIGS)} (an adversary trained against the scripted driver)")
-    p.add_argument("--scale", default="cpu", help=f"size preset: {', '.join(SCALE_NAMES)} (default cpu)")
-    p.add_argument("--seeds", type=int, default=1, help="number of seeds, vmapped (default 1)")
+    p.add_argument("--scale", default=None, help=f"size preset: {', '.join(SCALE_NAMES)} (default cpu)")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds, vmapped (default 1)")
     p.add_argument("--seed", type=int, default=None, help="first seed (default: the config's, 0)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set train.total_steps=50000 (repeatable)")
     p.add_argument("--out", default=None, help="run directory (default runs/CONFIG-SCALE)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last checkpoint; only --set train.total_steps=N "
+                        "(more than the run's) may change, to extend it")
     p.add_argument("--max-chunks", type=int, default=None, help=argparse.SUPPRESS)
     return p
 
@@ -58,31 +97,39 @@ def train_parser() -> argparse.ArgumentParser:
 def train_main(argv: Sequence[str] | None = None) -> int:
     """``python -m rararl_jax.train``: train (or resume) one run, then draw its training.png."""
     args = train_parser().parse_args(argv)
+    out_dir: list[str] = [args.out] if args.out else []
+
+    def interrupted() -> str:
+        if out_dir and RunDir(out_dir[0]).has_checkpoints():
+            return f"interrupted; resume with --resume --out {out_dir[0]}"
+        return "interrupted before the first checkpoint; nothing to resume (run the same command again)"
 
     def go() -> int:
         from rararl_jax import figures
-        from rararl_jax.runner import run
+        from rararl_jax.runner import resume_changes, run
 
         if args.resume:
             if args.out is None:
                 raise ConfigError("--resume needs --out RUN_DIR")
-            config = None
-            if args.config is not None:
-                config = load_config(args.config, args.scale, args.overrides, seed=args.seed)
-            result = run(config, args.out, resume=True, max_chunks=args.max_chunks)
+            total = resume_changes(args.out, name=args.config, scale=args.scale, seed=args.seed,
+                                   num_seeds=args.seeds, overrides=args.overrides)
+            result = run(None, args.out, resume=True, total_steps=total, max_chunks=args.max_chunks)
+            if result.complete:
+                return 0  # run() said so, and how to extend it
         else:
             if args.config is None:
                 raise ConfigError(f"--config is required; one of: {', '.join(CONFIG_NAMES + REFERENCE_CONFIGS)}")
-            config = load_config(args.config, args.scale, args.overrides, seed=args.seed)
+            config = load_config(args.config, args.scale or "cpu", args.overrides, seed=args.seed)
             out = args.out or str(Path("runs") / f"{config.name}-{config.scale}")
-            result = run(config, out, num_seeds=args.seeds, max_chunks=args.max_chunks)
+            out_dir[:] = [out]
+            result = run(config, out, num_seeds=1 if args.seeds is None else args.seeds, max_chunks=args.max_chunks)
         if not result.interrupted:
             figures.plot_run(result.out_dir)
         print(f"outputs in {result.out_dir}: config.yaml, metrics.jsonl, checkpoints/, snapshots/"
               + ("" if result.interrupted else ", training.png"))
         return EXIT_INTERRUPTED if result.interrupted else 0
 
-    return guard(go)
+    return guard(go, interrupted)
 
 
 def evaluate_main(argv: Sequence[str] | None = None) -> int:
@@ -102,10 +149,13 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
     def go() -> int:
         from rararl_jax._xla import enable_compilation_cache
 
-        enable_compilation_cache()
+        # Every input is checked before the evaluation compiles and runs.
+        run = RunDir(args.run_dir)
+        run.config()  # FileNotFoundError unless it is a run directory
+        out = check_writable_file(args.out or run.path / "eval.json")
         adv = ev.load_adversary(args.adversary) if args.adversary else None
-        rows = ev.evaluate_run(args.run_dir, adv, all_snapshots=args.all_snapshots)
-        out = Path(args.out) if args.out else Path(args.run_dir) / "eval.json"
+        enable_compilation_cache()
+        rows = ev.evaluate_run(run.path, adv, all_snapshots=args.all_snapshots)
         out.write_text(json.dumps(rows, indent=1))
         print(ev.format_table(rows))
         print(f"wrote {out}")
@@ -136,7 +186,7 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
                           stress_every=args.stress_every)
         return EXIT_INTERRUPTED if index is None else 0
 
-    return guard(go)
+    return guard(go, lambda: "interrupted; run the same command again to resume")
 
 
 def results_main(argv: Sequence[str] | None = None) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -14,7 +15,7 @@ import pytest
 
 from rararl_jax import checkpoint as ckpt
 from rararl_jax.cli import train_main
-from rararl_jax.config import CONFIG_NAMES, load_config
+from rararl_jax.config import CONFIG_NAMES, load_config, load_saved_config
 from rararl_jax.rundir import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -156,6 +157,64 @@ def test_bad_input_gives_one_error_line(args, message):
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
 
 
+def _config_only_run(folder: Path, name: str, overrides=()) -> Path:
+    """A run directory with only its config.yaml: every check of a resume's arguments happens before
+    the checkpoints are read (a resume that went further would fail on the missing checkpoint instead)."""
+    from rararl_jax.config import save_config
+
+    folder.mkdir(parents=True)
+    save_config(load_config(name, "smoke", overrides), folder / "config.yaml")
+    return folder
+
+
+@pytest.mark.parametrize(
+    "name, saved, args, message",
+    [
+        ("bsdqn", (), ["--set", "train.batch_size=16"], "train.batch_size cannot change on resume"),
+        ("bsdqn", (), ["--set", "train.total_steps=480"], "must be greater than the run's 480"),
+        ("bsdqn", (), ["--set", "train.total_steps=big"], "must be an integer"),
+        ("bsdqn", (), ["--seeds", "2"], "cannot resume with --seeds 2"),
+        ("bsdqn", (), ["--config", "dqn"], "cannot resume with --config dqn"),
+        ("bsdqn", (), ["--scale", "cpu"], "cannot resume with --scale cpu"),
+        # The extended config is validated: the adversary's exploration must still end inside the run.
+        ("bsdqnadv", ["train.total_steps=160"], ["--set", "train.total_steps=200"], "adversary_eps_finish"),
+    ],
+)
+def test_resume_refuses_what_cannot_change(tmp_path, capsys, name, saved, args, message):
+    run = _config_only_run(tmp_path / "run", name, saved)
+    before = (run / "config.yaml").read_text()
+    assert train_main(["--resume", "--out", str(run), *args]) == 2
+    captured = capsys.readouterr()
+    lines = [ln for ln in captured.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], captured.err
+    assert captured.out == "" and (run / "config.yaml").read_text() == before
+
+
+def test_resuming_a_complete_run_says_so_and_extending_it_equals_a_longer_run(tmp_path, capsys):
+    """A finished run is not compiled again: one line says it is complete and how to extend it.
+    ``--set train.total_steps=N`` extends it, bit for bit the same as a run of N steps from the start."""
+    short, longer = tmp_path / "short", tmp_path / "long"
+    base = ["--config", "bsdqn", "--scale", "smoke"]
+    assert train_main(base + ["--set", "train.total_steps=160", "--out", str(short)]) == 0
+    capsys.readouterr()
+    assert train_main(["--resume", "--out", str(short)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and "is complete at 160 steps" in lines[0], lines
+    assert "--set train.total_steps=N" in lines[0]
+    assert len(read_metrics(short)) == 1
+    assert train_main(["--resume", "--out", str(short), "--set", "train.total_steps=320"]) == 0
+    out = capsys.readouterr().out
+    assert "extended to 320 steps" in out and "compiled train_chunk" in out
+    assert load_saved_config(short / "config.yaml") == load_config("bsdqn", "smoke", ["train.total_steps=320"])
+    assert [r["step"] for r in read_metrics(short)] == [160, 320]
+    assert train_main(base + ["--set", "train.total_steps=320", "--out", str(longer)]) == 0
+    for a, b in zip(_leaves(_final_params(longer)), _leaves(_final_params(short))):
+        np.testing.assert_array_equal(a, b)
+    drop = ("wall_seconds", "steps_per_s")
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in drop} for r in rows]  # noqa: E731
+    assert strip(read_metrics(short)) == strip(read_metrics(longer))
+
+
 def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
     import shutil
 
@@ -236,6 +295,58 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     assert train_main(["--resume", "--out", str(out), "--max-chunks", "1"]) == 0
     rows = read_metrics(out)
     assert len(rows) == done + 1 and rows[-1]["chunk"] == done + 1
+
+
+def test_ctrl_c_during_the_first_compile_exits_quietly(tmp_path):
+    """Two Ctrl-C while train_chunk compiles (an empty compilation cache, so it compiles afresh):
+    status 130, one line, no traceback, promptly (not only once the compile is done)."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    env = dict(os.environ, RARARL_CACHE_DIR=str(tmp_path / "xla-cache"))
+    # A shell that runs pytest in the background starts it with SIGINT ignored, and an ignored signal
+    # stays ignored in a child; a handled one is reset to the default: the trainer gets it as a user does.
+    ours = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-u", "-m", "rararl_jax.train", "--config", "bsdqn", "--scale", "smoke",
+             "--out", str(out)],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )
+    finally:
+        signal.signal(signal.SIGINT, ours)
+    deadline = time.time() + 120
+    while not (out / "run.json").exists():  # written just before the compile starts
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    for _ in range(2):
+        try:
+            proc.send_signal(signal.SIGINT)
+        except ProcessLookupError:  # already gone after the first
+            break
+        time.sleep(0.2)
+    sent = time.time()
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr + stdout and "compiled train_chunk" not in stdout, stderr
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("interrupted"), stderr
+    assert time.time() - sent < 10
+
+
+def test_the_eta_leaves_out_the_first_chunk_once_later_ones_are_timed():
+    from rararl_jax.runner import eta_seconds
+
+    # The first chunk of a call paid one-time costs (30 s); the others take 2 s each.
+    assert eta_seconds([30.0], 10) == pytest.approx(300.0)  # nothing better known yet
+    assert eta_seconds([30.0, 2.0], 10) == pytest.approx(20.0)
+    assert eta_seconds([30.0, 2.0, 4.0], 5) == pytest.approx(15.0)
+    # The latest `window` chunks after the first: speed changes (e.g. the perturbation phase) show.
+    assert eta_seconds([30.0, 1.0, 1.0, 3.0, 3.0], 2, window=2) == pytest.approx(6.0)
+    assert eta_seconds([30.0, 2.0], 0) == 0.0
+    assert math.isnan(eta_seconds([], 3))
 
 
 def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
