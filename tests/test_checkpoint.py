@@ -189,6 +189,7 @@ def _cli(args):
                           capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 def test_resume_after_a_checkpoint_overwritten_in_place(smoke_runs, tmp_path):
     # The failure: a data file changed in place (same size) resumed with exit 0
     # and wrong weights. Now --resume warns, moves it aside and resumes from the one before.

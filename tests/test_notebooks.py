@@ -75,6 +75,7 @@ def _scale_of(run_dir: Path) -> str:
     return yaml.safe_load((run_dir / "config.yaml").read_text())["scale"]
 
 
+@pytest.mark.slow
 def test_quickstart_runs(tmp_path, monkeypatch):
     _execute(NOTEBOOK_DIR / "01_quickstart.ipynb", tmp_path, monkeypatch)
     run = tmp_path / "bsdqnadvriskaverse-smoke"
@@ -84,6 +85,7 @@ def test_quickstart_runs(tmp_path, monkeypatch):
     assert (tmp_path / "scripted_filmstrip.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_reproduce_table1_runs(tmp_path, monkeypatch, smoke_results):
     shutil.copytree(smoke_results / "runs", tmp_path / "runs")
     _execute(NOTEBOOK_DIR / "02_reproduce_table1.ipynb", tmp_path, monkeypatch)
@@ -92,6 +94,7 @@ def test_reproduce_table1_runs(tmp_path, monkeypatch, smoke_results):
     assert json.loads((tmp_path / "meta.json").read_text())["scale"] == "smoke"
 
 
+@pytest.mark.slow
 def test_seed_sweep_runs(tmp_path, monkeypatch):
     _execute(NOTEBOOK_DIR / "03_seed_sweep.ipynb", tmp_path, monkeypatch)
     for name in ("seeds4", "lambda-sweep"):

@@ -42,6 +42,7 @@ def _listing(folder: Path) -> dict[str, int]:
     return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_a_killed_reproduction_resumes_where_it_stopped(smoke_results, tmp_path):
     out = tmp_path / "r"
     shutil.copytree(smoke_results / "runs", out / "runs")

@@ -84,6 +84,7 @@ def test_resume_in_a_fresh_process_equals_uninterrupted(smoke_runs, tmp_path):
     assert strip(read_metrics(out)) == strip(read_metrics(smoke_runs / name))
 
 
+@pytest.mark.slow
 def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
     args = ["--config", "bsdqn", "--scale", "smoke", "--seeds", "4",
             "--set", "train.total_steps=160"]
@@ -190,6 +191,7 @@ def test_resume_refuses_what_cannot_change(tmp_path, capsys, name, saved, args, 
     assert captured.out == "" and (run / "config.yaml").read_text() == before
 
 
+@pytest.mark.slow
 def test_resuming_a_complete_run_says_so_and_extending_it_equals_a_longer_run(tmp_path, capsys):
     """A finished run is not compiled again: one line says it is complete and how to extend it.
     ``--set train.total_steps=N`` extends it, bit for bit the same as a run of N steps from the start."""
@@ -237,6 +239,7 @@ def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
     assert proc.returncode == 2 and "already holds checkpoints" in proc.stderr
 
 
+@pytest.mark.slow
 def test_train_chunk_retrace_guard_and_determinism():
     from rararl_jax.train import make_train
 
@@ -264,6 +267,7 @@ def test_checkpoint_every_skips_chunks_but_keeps_the_last(tmp_path):
     assert load_config("bsdqn", "paper").train.checkpoint_every == 100_000
 
 
+@pytest.mark.slow
 def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     import signal
     import time
