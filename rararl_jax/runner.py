@@ -369,6 +369,18 @@ def run(
             + (f"; extended to {final_step(config):,} steps" if total_steps is not None else ""))
     _, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
     compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, log)
+    state, chunk, all_rows, interrupted = _train_chunks(config, run_dir, fns, compiled, state, start_chunk,
+                                                        num_seeds, checkpointer, max_chunks, log)
+    checkpointer.close()
+    return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
+
+
+def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds, checkpointer, max_chunks, log):
+    """The chunk loop of :func:`run`: train, log, write metrics and checkpoints; stop on Ctrl-C.
+
+    Returns:
+      (state, chunks done in all, this call's metric rows, interrupted).
+    """
     n_chunks, chunk, times, all_rows, interrupted = config.num_chunks, start_chunk, [], [], False
     with _Interrupt(log) as stop:
         while chunk < n_chunks and (max_chunks is None or chunk - start_chunk < max_chunks):
@@ -389,8 +401,7 @@ def run(
                 interrupted = True
                 log(f"[{config.name}] stopped at chunk {chunk}; resume with --resume --out {run_dir.path}")
                 break
-    checkpointer.close()
-    return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
+    return state, chunk, all_rows, interrupted
 
 
 __all__ = ["RESUMABLE_KEY", "RunError", "RunResult", "eta_seconds", "policy_params", "resume_changes", "run"]
