@@ -260,6 +260,12 @@ def commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
+def _moved(started_at: str) -> list[str]:
+    """A note when the checkout changed while the reproduction ran (``commit`` is the one it started from)."""
+    now = commit()
+    return [] if now == started_at else [f"the checkout moved to {now} while this reproduction ran"]
+
+
 def machine() -> str:
     return (f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
             f"on {jax.devices()[0].platform}")
@@ -280,6 +286,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
         raise ConfigError(f"--stress-every must be a positive number of protagonist actions; got {stress_every}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    started_at = commit()  # the code that runs; HEAD may move while a long reproduction runs
     enable_compilation_cache()  # evaluation programs are cached too
     clock = WallClock(out / "wall.json")
     clock.phase("setup")
@@ -312,7 +319,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
         meta = {
             "date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": machine(),
-            "commit": commit(),
+            "commit": started_at,
             "scale": scale,
             "seeds": len(source.seeds(config)),
             "total_steps": config.train.total_steps,
@@ -324,7 +331,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
             "train_wall_s": {k: round(v, 1) for k, v in clock.training().items()},
             "eval_wall_s": round(clock.spent.get(f"evaluate/{name}", 0.0), 1),
             "reference_attacker": REFERENCE_ATTACKER if available else f"stand-in: {STAND_IN}",
-            "notes": [n for n in [note] + notes if n],
+            "notes": [n for n in [note] + notes + _moved(started_at) if n],
         }
         path = write_report(folder, rows, xi=config.schedule.xi, runs=runs, adversary=perturbers["adversarial"],
                             meta=meta, descriptions=desc, perturb_every=every)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import shutil
 from pathlib import Path
@@ -121,6 +122,16 @@ def test_reproduce_writes_every_file(smoke_results):
     assert all(0.0 <= r["crashed"] <= 1.0 for r in rows)
     assert all(r["td_a"] != 0.0 for r in rows if r["condition"] == "adversarial" and r["config"] in rp.ADV_CONFIGS)
 
+
+
+def test_meta_records_the_commit_the_reproduction_started_from(smoke_results, monkeypatch):
+    """A long reproduction outlives commits: meta.json names the checkout it ran, and notes a move."""
+    heads = itertools.chain(["aaaa"], itertools.repeat("bbbb"))
+    monkeypatch.setattr(rp, "commit", lambda: next(heads))
+    rp.reproduce("smoke", 1, smoke_results, log=lambda line: None)
+    meta = json.loads((smoke_results / "meta.json").read_text())
+    assert meta["commit"] == "aaaa"
+    assert "the checkout moved to bbbb while this reproduction ran" in meta["notes"]
 
 def test_a_reproduction_folder_of_another_scale_is_refused(smoke_results, tmp_path):
     out = tmp_path / "r"
