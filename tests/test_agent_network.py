@@ -22,6 +22,7 @@ def test_pixel_param_count_k10():
     assert shapes["heads"]["kernel"] == (512, 90)
 
 
+@pytest.mark.slow
 def test_pixel_forward_shape_dtype_and_uint8_scaling():
     net = EnsembleQNetwork(num_heads=3)
     x = jax.random.randint(jax.random.key(1), (2, 84, 84, 12), 0, 256).astype(jnp.uint8)

@@ -184,6 +184,7 @@ def test_pixel_obs_dtype_shape_and_frame_stack():
     assert int(state.obs.max()) > 200 and int(state.obs.min()) < 120
 
 
+@pytest.mark.slow
 def test_jit_equals_nojit_and_same_key_same_rollout(senv):
     actions = jax.random.randint(jax.random.key(9), (6,), 0, 9)
     f = lambda k: _rollout(senv, k, actions, AutoReset)[1]  # noqa: E731
@@ -221,6 +222,7 @@ def test_brax_vmap_and_episode_wrappers(senv):
     np.testing.assert_array_equal(state.info["truncation"], 1.0)
 
 
+@pytest.mark.slow
 def test_auto_reset_next_step_semantics():
     env = make_env("oval", obs_type="pixels", max_steps=1000)
     ar = AutoReset(env)
@@ -280,6 +282,7 @@ def test_import_prints_nothing():
     assert out.stdout == "" and "warp" not in out.stderr, (out.stdout, out.stderr)
 
 
+@pytest.mark.slow
 def test_pixel_auto_reset_vmapped_equals_one_by_one():
     """The batched frame-stack push (restart select only in steps where an env
     restarts) gives the same stacks as stepping each env on its own, for no,

@@ -38,6 +38,7 @@ def test_scripted_driver_has_no_catastrophe_unperturbed(env):
     assert res["pure_progress"] >= res["total_progress"]
 
 
+@pytest.mark.slow
 def test_wall_seeker_as_adversary_is_worse_than_random():
     """Full 1000-step episodes, 64 of them (the premise is statistical: with 16 the two tied at
     -1.25; tests/test_premise.py has it with 256, benchmarks/premise.py with 512)."""
@@ -51,6 +52,7 @@ def test_wall_seeker_as_adversary_is_worse_than_random():
     assert seek["crashed"] > rand["crashed"], (seek["crashed"], rand["crashed"])  # a share of episodes
 
 
+@pytest.mark.slow
 def test_recorded_frames_are_images(env):
     driver = ev.scripted_actor(scripted_driver, env)
     _, rec = ev.run_episodes(env, driver, ev.random_actor(), jax.random.key(0),
@@ -165,6 +167,7 @@ def test_evaluate_cli_bad_input_is_one_error_line_before_evaluating(tmp_path, ca
     assert not (run / "eval.json").exists()
 
 
+@pytest.mark.slow
 def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
     """Two seeds trained with lambda 0 and 1000: each is evaluated with its own lambda (hparams.json),
     exactly as if its config had said so, and not with the config's 0.1."""

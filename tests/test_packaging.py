@@ -143,7 +143,8 @@ def test_notebook_readme_quotes_the_readme_reproduction_time():
     import re
 
     readme = (ROOT / "README.md").read_text()
-    minutes = re.search(r"reproduce --scale cpu --seeds 3` took (\d+) minutes", readme).group(1)
+    took = re.search(r"reproduce --scale paper_state --seeds 5` \([^)]*\) took \d+ s \((\d+)h (\d+)m", readme)
+    minutes = int(took.group(1)) * 60 + int(took.group(2))
     text = (ROOT / "notebooks" / "README.md").read_text()
     assert "hours" not in text and f"took {minutes} minutes" in text
 

@@ -98,6 +98,7 @@ def test_a_killed_reproduction_resumes_where_it_stopped(smoke_results, tmp_path)
     assert meta["reference_attacker"] in ("advscripted", "stand-in: bsdqnadv")
 
 
+@pytest.mark.slow
 def test_reproduce_writes_every_file(smoke_results):
     assert reproduce_main(["--scale", "smoke", "--seeds", "1", "--out", str(smoke_results)]) == 0
     names = ["table1.md", "table1.csv", "table_powered.md", "table_powered.csv", "td_credit.png",
@@ -124,6 +125,7 @@ def test_reproduce_writes_every_file(smoke_results):
 
 
 
+@pytest.mark.slow
 def test_meta_records_the_commit_the_reproduction_started_from(smoke_results, monkeypatch):
     """A long reproduction outlives commits: meta.json names the checkout it ran, and notes a move."""
     heads = itertools.chain(["aaaa"], itertools.repeat("bbbb"))

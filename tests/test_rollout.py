@@ -16,7 +16,7 @@ from rararl_jax.config import load_config
 from rararl_jax.env import make_env, scripted_driver, wall_seeker
 from rararl_jax.schedule import ADVERSARY, NO_ACTOR, PROTAGONIST, RANDOM, Turns
 
-TRANSFORMS = [pytest.param(lambda f: f, id="eager"), pytest.param(jax.jit, id="jit")]
+TRANSFORMS = [pytest.param(lambda f: f, id="eager", marks=pytest.mark.slow), pytest.param(jax.jit, id="jit")]
 N = 3
 
 

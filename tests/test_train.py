@@ -65,6 +65,7 @@ def test_each_config_writes_outputs_and_runs_every_phase(smoke_runs, name):
     assert all(np.isfinite(r["protagonist_loss"]) for r in rows[1:])
 
 
+@pytest.mark.slow
 def test_resume_in_a_fresh_process_equals_uninterrupted(smoke_runs, tmp_path):
     name = "bsdqnadvriskaverse"
     out = tmp_path / "resumed"
@@ -217,6 +218,7 @@ def test_resuming_a_complete_run_says_so_and_extending_it_equals_a_longer_run(tm
     assert strip(read_metrics(short)) == strip(read_metrics(longer))
 
 
+@pytest.mark.slow
 def test_corrupt_checkpoint_is_reported_and_not_damaged(smoke_runs, tmp_path):
     import shutil
 
@@ -301,6 +303,7 @@ def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
     assert len(rows) == done + 1 and rows[-1]["chunk"] == done + 1
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_first_compile_exits_quietly(tmp_path):
     """Two Ctrl-C while train_chunk compiles (an empty compilation cache, so it compiles afresh):
     status 130, one line, no traceback, promptly (not only once the compile is done)."""
@@ -353,6 +356,7 @@ def test_the_eta_leaves_out_the_first_chunk_once_later_ones_are_timed():
     assert math.isnan(eta_seconds([], 3))
 
 
+@pytest.mark.slow
 def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
     """The pixel trainer writes ``env.frame(state)`` (the stack's last three
     channels) into the replay: after a chunk, each env's newest replay frame
@@ -374,6 +378,7 @@ def test_pixel_trainer_stores_the_newest_frame_of_each_obs():
     assert np.isfinite(np.asarray(learned.loss)[updated]).all()
 
 
+@pytest.mark.slow
 def test_a_fixed_scripted_protagonist_trains_a_learning_adversary():
     """Agents are data: the scripted driver as a protagonist that acts but never learns, against the
     config's learned adversary. Only the adversary is carried, updated and counted."""

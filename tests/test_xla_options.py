@@ -73,6 +73,7 @@ def test_options_can_be_switched_off_by_env():
         subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, **extra})
 
 
+@pytest.mark.slow
 def test_pixel_and_state_updates_match_with_and_without_the_options():
     # The trainer's hot path compiled with the option gives what it gives without
     # (guards against the YNN miscompile reaching the project's own programs).
