@@ -15,7 +15,8 @@ from rararl_jax.env import track as track_lib
 
 # Distances ahead (m) where the driver checks the curvature for its speed.
 _SPEED_LOOKAHEAD = jnp.arange(0.0, 400.0, 5.0)
-_STEER_TARGETS = jnp.array([1.0, 0.0, -1.0])
+# (+1, 0, -1): the steer target of action columns 0-2 and the throttle of rows 0-2 (car.ACTION_TABLE).
+_SIGNS = jnp.array([1.0, 0.0, -1.0])
 
 #: The scripted limit driver's default pace (share of the nominal limit speed in turns).
 LIMIT_PACE = 0.98
@@ -94,17 +95,17 @@ def scripted_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
     can_accel = jnp.hypot(p.accel, lat) <= 1.1 * p.grip
     can_brake = (jnp.hypot(p.brake, lat) <= p.grip) | (v > v_target + 3.0)
     row = jnp.where((v < v_target - 0.5) & can_accel, 0, jnp.where((v > v_target) & can_brake, 2, 1))
-    throttle = jnp.array([1.0, 0.0, -1.0])[row]
+    throttle = _SIGNS[row]
 
     angle = env_state.angle
     k_here = track_lib.curvature_at(t, car.s)
     # Turn-in: how much more the road bends half a preview ahead (1.5x, to steer in early).
     k_ahead = 1.5 * (track_lib.curvature_at(t, car.s + 0.5 * preview_time * v) - k_here)
     sigma = _sigma(p, env_state.offset, v, car.slip, angle, preview_time, k_ahead)
-    nxt = car_lib.dynamics(p, car, _STEER_TARGETS, throttle, grip=p.grip)
+    nxt = car_lib.dynamics(p, car, _SIGNS, throttle, grip=p.grip)
     angle_next = angle + nxt["dheading"] - k_here * v * p.dt
-    v_lat = v * jnp.sin(angle) + car.slip * jnp.cos(angle)
-    v_lat_next = nxt["speed"] * jnp.sin(angle_next) + nxt["slip"] * jnp.cos(angle_next)
+    v_lat = _across_road(v, car.slip, angle)
+    v_lat_next = _across_road(nxt["speed"], nxt["slip"], angle_next)
     p_next = env_state.offset + 0.5 * p.dt * (v_lat + v_lat_next)
     sigma_next = _sigma(p, p_next, nxt["speed"], nxt["slip"], angle_next, preview_time, k_ahead)
     steer_col = jnp.argmin(jnp.abs(sigma_next - sigma * jnp.exp(-p.dt / settle_time)))
@@ -115,10 +116,14 @@ def scripted_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
 REFLEXES = ("none", "brake", "lift", "steer", "slow")
 
 
+def _across_road(speed, slip, angle):
+    """Velocity across the road (m/s, + left) of forward ``speed`` and ``slip`` at ``angle`` to it."""
+    return speed * jnp.sin(angle) + slip * jnp.cos(angle)
+
+
 def _lateral_velocity(env_state):
-    """Velocity across the road (m/s, + left), slide included."""
-    car = env_state.car
-    return car.speed * jnp.sin(env_state.angle) + car.slip * jnp.cos(env_state.angle)
+    """Velocity across the road (m/s, + left) of one env's car, slide included."""
+    return _across_road(env_state.car.speed, env_state.car.slip, env_state.angle)
 
 
 def pushed_wide(env, env_state, preview_time: float = 0.3):
