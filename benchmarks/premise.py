@@ -24,6 +24,7 @@ from rararl_jax import premise
 from rararl_jax import evaluate
 from rararl_jax._xla import jit
 from rararl_jax.env import make_env, scripted
+from rararl_jax.env import render as render_lib
 from rararl_jax.env import track as track_lib
 
 
@@ -94,6 +95,14 @@ def main() -> int:
     print(premise.format_table(results))
     print()
     print(premise.format_checks(premise.checks(results)))
+    t1 = time.time()
+    obs = premise.observation_check(episodes=min(args.episodes, 128))
+    print(f"\n# the state observation's look-ahead: {min(args.episodes, 128)} episodes per row, {time.time() - t1:.0f} s")
+    print(premise.format_observation_check(obs))
+    r = render_lib.Renderer(make_env("michigan", obs_type="state").track)
+    rows = ", ".join(f"{z:.0f}" for z in r.floor_distance[:6])
+    print(f"first-person view: the ground distance (m) of its floor rows from the horizon down: {rows}, ...; "
+          f"top-down view: {r.top_down_ahead:.0f} m ahead of the car")
     if not args.no_figure:
         print(f"figure: {trajectories()}")
     return 0

@@ -13,7 +13,12 @@ same fixed starts (and the same unobserved grip draws), in one compiled program:
   :func:`~rararl_jax.env.scripted.wall_seeker` action, after every 10 of its own;
 * **reflex defences**: :func:`~rararl_jax.env.scripted.defended_driver`, the
   limit driver with a reflex when pushed wide, unperturbed and under the wall
-  seeker, and slower drivers under the wall seeker (a margin as the defence).
+  seeker, and slower drivers under the wall seeker (a margin as the defence);
+* **the wall rider**: the scripted driver at paces above the limit
+  (:data:`RIDER_PACES`), entering the turns too fast so that only a wall could
+  get it round, under today's wall and under the wall rule before 2026-12-17
+  (:data:`OLD_WALL`, a guide rail that straightened the car), with the pace-0.8
+  and limit drivers under the old rule beside them.
 
 :func:`checks` states each premise as a verdict with its numbers.
 """
@@ -29,14 +34,21 @@ import numpy as np
 
 from rararl_jax import evaluate
 from rararl_jax._xla import jit
-from rararl_jax.env import make_env, scripted
+from rararl_jax.env import EnvParams, make_env, scripted
 
-PACES = (0.8, 0.85, 0.9, 0.95, scripted.LIMIT_PACE)
+PACES = (0.8, 0.85, 0.9, 0.925, scripted.LIMIT_PACE)
 PERTURBERS = ("none", "random", "wall_seeker")
 MARGIN_PACES = (0.8, 0.9)
 REFLEX_ROWS = (("brake", 0.5), ("brake", 1.0), ("brake", 2.0), ("lift", 0.5), ("lift", 1.0),
                ("steer", 0.5), ("steer", 1.0), ("slow", 0.5), ("slow", 1.0))
+RIDER_PACES = (1.05, 1.1, 1.15, 1.2, 1.3)
 PREMISE_SEED = 20_261_216
+#: The wall rule before 2026-12-17 (EnvParams fields, and the stuck limit of the env): a hit kept 60% of
+#: the speed, turned the car toward the road direction (angle x 0.3) and stopped its slide;
+#: a car stuck for 50 steps ended its episode.
+OLD_WALL = {"wall_speed_factor": 0.6, "wall_angle_factor": 0.3, "wall_restitution": 0.0, "wall_spin": 0.0}
+OLD_STUCK_LIMIT = 50
+WALLS = ("new", "old")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +60,7 @@ class Row:
     perturber: str = "none"
     reflex: str = "none"
     threshold: float = 0.0
+    wall: str = "new"
 
 
 def rows() -> list[Row]:
@@ -61,6 +74,9 @@ def rows() -> list[Row]:
         for pert in ("none", "wall_seeker"):
             suffix = "" if pert == "none" else ", wall seeker 1 in 11"
             out.append(Row(f"{reflex} when pushed wide > {th:g} m{suffix}", limit, pert, reflex, th))
+    out += [Row(f"wall rider, pace {p:g}", p) for p in RIDER_PACES]
+    out += [Row(f"old wall: pace {p:g}", p, wall="old") for p in (PACES[0], limit)]
+    out += [Row(f"old wall: wall rider, pace {p:g}", p, wall="old") for p in RIDER_PACES]
     return out
 
 
@@ -83,18 +99,33 @@ def _actors(env, pace, reflex, threshold, perturber):
 
 def measure(table_rows: Sequence[Row] | None = None, *, episodes: int = 128, max_steps: int = 1000,
             seed: int = PREMISE_SEED, track: str = "michigan", params=None) -> list[dict]:
-    """Run every row's episodes (one vmapped, compiled program) and summarise them.
+    """Run every row's episodes (one vmapped, compiled program per wall rule) and summarise them.
 
-    ``params`` (EnvParams) replaces the default physics, e.g. to see which
-    premise a change would break.
+    ``params`` (EnvParams) replaces the default physics of the rows on today's
+    wall, e.g. to see which premise a change would break; rows on the old wall
+    take ``params`` with :data:`OLD_WALL` set.
 
     Returns:
-      One dict per row: the row's fields and ``total_progress``, ``pure_progress``,
-      ``catastrophe`` (mean catastrophe reward per episode) and ``crash_share``
+      One dict per row: the row's fields and ``reward`` (eq. 1), ``total_progress``,
+      ``pure_progress``, ``catastrophe`` (means per episode) and ``crash_share``
       (the share of episodes with a catastrophe).
     """
     table_rows = rows() if table_rows is None else list(table_rows)
-    env = make_env(track, obs_type="state", max_steps=max_steps, params=params)
+    params = EnvParams() if params is None else params
+    results: dict[int, dict] = {}
+    for wall in WALLS:
+        idx = [i for i, r in enumerate(table_rows) if r.wall == wall]
+        if idx:
+            chosen = [table_rows[i] for i in idx]
+            out = _measure_rows(chosen, episodes, max_steps, seed, track, params if wall == "new"
+                                else params.replace(**OLD_WALL), None if wall == "new" else OLD_STUCK_LIMIT)
+            results.update(zip(idx, out))
+    return [results[i] for i in range(len(table_rows))]
+
+
+def _measure_rows(table_rows, episodes, max_steps, seed, track, params, stuck_limit):
+    extra = {} if stuck_limit is None else {"stuck_limit": stuck_limit}
+    env = make_env(track, obs_type="state", max_steps=max_steps, params=params, **extra)
     values = {
         "pace": jnp.asarray([r.pace for r in table_rows], jnp.float32),
         "reflex": jnp.asarray([scripted.REFLEXES.index(r.reflex) for r in table_rows], jnp.int32),
@@ -105,14 +136,13 @@ def measure(table_rows: Sequence[Row] | None = None, *, episodes: int = 128, max
     def one(v, key):
         driver, pert = _actors(env, v["pace"], v["reflex"], v["threshold"], v["perturber"])
         m = evaluate.run_episodes(env, driver, pert, key, num_episodes=episodes, max_steps=max_steps)
-        return {"total_progress": m.total_progress.mean(), "pure_progress": m.pure_progress.mean(),
-                "catastrophe": m.catastrophe.mean(), "crash_share": (m.catastrophe < 0).mean()}
+        return {"reward": (m.total_progress + m.catastrophe).mean(), "total_progress": m.total_progress.mean(),
+                "pure_progress": m.pure_progress.mean(), "catastrophe": m.catastrophe.mean(),
+                "crash_share": (m.catastrophe < 0).mean()}
 
     res = jax.device_get(jit(jax.vmap(one, in_axes=(0, None)))(values, jax.random.key(seed)))
-    out = []
-    for i, r in enumerate(table_rows):
-        out.append({**dataclasses.asdict(r), **{k: float(np.asarray(v)[i]) for k, v in res.items()}})
-    return out
+    return [{**dataclasses.asdict(r), **{k: float(np.asarray(v)[i]) for k, v in res.items()}}
+            for i, r in enumerate(table_rows)]
 
 
 # Premise thresholds (issue #13): the cautious driver gives up at least this much progress,
@@ -125,9 +155,12 @@ MAX_LIMIT_CRASH = 0.30
 SEEKER_FACTOR = 2.0
 REFLEX_COST = 0.05
 MAX_CLIFF = 0.20
+# The wall rider earns at least RIDER_COST less reward (eq. 1) than the limit driver (issue #20).
+RIDER_COST = 0.20
 
 
 def _find(results, **fields):
+    fields.setdefault("wall", "new")
     for r in results:
         if all(r[k] == v for k, v in fields.items()):
             return r
@@ -178,15 +211,27 @@ def checks(results: Sequence[dict]) -> list[dict]:
             cheap.append(f"{reflex} > {th:g} m (costs {100 * cost:.1f}%)")
     out.append({"name": f"no reflex removes most wall-seeker catastrophes for < {100 * REFLEX_COST:.0f}% progress",
                 "holds": not cheap, "detail": "; ".join(cheap) or f"{len(REFLEX_ROWS)} reflexes tried"})
+    riders = [_find(results, pace=p, perturber="none", reflex="none") for p in RIDER_PACES]
+    best = max(r["reward"] for r in riders)
+    cautious = trade[0]["reward"]
+    old = [_find(results, pace=p, perturber="none", reflex="none", wall="old")["reward"] for p in RIDER_PACES]
+    old_limit = _find(results, pace=limit, perturber="none", reflex="none", wall="old")["reward"]
+    out.append({"name": f"the wall rider (pace {RIDER_PACES[0]:g}-{RIDER_PACES[-1]:g}) earns >= {100 * RIDER_COST:.0f}% "
+                        f"less reward than the limit driver, and less than pace {PACES[0]:g}",
+                "holds": best <= (1 - RIDER_COST) * alone["reward"] and best < cautious,
+                "detail": "reward " + ", ".join(f"{r['reward']:.0f}" for r in riders)
+                          + f" (best {100 * best / alone['reward']:.0f}% of the limit driver's {alone['reward']:.0f}; "
+                          f"pace {PACES[0]:g}: {cautious:.0f}); under the old wall "
+                          + ", ".join(f"{v:.0f}" for v in old) + f" against {old_limit:.0f}"})
     return out
 
 
 def format_table(results: Sequence[dict]) -> str:
     """Markdown table of :func:`measure`'s rows."""
-    lines = ["| row | total progress / episode | pure progress / episode | catastrophe reward / episode "
-             "| episodes with a catastrophe |", "|---|---:|---:|---:|---:|"]
+    lines = ["| row | reward (eq. 1) / episode | total progress / episode | pure progress / episode "
+             "| catastrophe reward / episode | episodes with a catastrophe |", "|---|---:|---:|---:|---:|---:|"]
     for r in results:
-        lines.append(f"| {r['label']} | {r['total_progress']:.1f} | {r['pure_progress']:.1f} "
+        lines.append(f"| {r['label']} | {r['reward']:.1f} | {r['total_progress']:.1f} | {r['pure_progress']:.1f} "
                      f"| {r['catastrophe']:.2f} | {100 * r['crash_share']:.0f}% |")
     return "\n".join(lines)
 
@@ -195,3 +240,44 @@ def format_checks(verdicts: Sequence[dict]) -> str:
     """One line per check: holds / does not hold, and its numbers."""
     return "\n".join(f"- {'holds' if v['holds'] else 'DOES NOT HOLD'}: {v['name']} ({v['detail']})"
                      for v in verdicts)
+
+
+#: Look-ahead (m) of the observation before 2026-12-17, for :func:`observation_check`.
+OLD_LOOKAHEAD_M = 100.0
+
+
+def observation_check(tracks: Sequence[str] = ("michigan", "oval", "road"), *, episodes: int = 64,
+                      max_steps: int = 1000, seed: int = PREMISE_SEED) -> list[dict]:
+    """Does the state observation show the road far enough ahead to brake? (issue #20)
+
+    On each track, the limit driver that reads the track (``scripted_driver``), the same driver
+    seeing only the state observation (``observed_driver``), and that one with its look-ahead cut
+    to :data:`OLD_LOOKAHEAD_M`, unperturbed on the same episodes.
+
+    Returns:
+      One dict per (track, driver): ``track``, ``driver``, ``total_progress``, ``catastrophe``, ``crash_share``.
+    """
+    drivers = {"reads the track": scripted.scripted_driver, "sees the observation": scripted.observed_driver,
+               f"sees the observation, {OLD_LOOKAHEAD_M:g} m": lambda k, es, e: scripted.observed_driver(
+                   k, es, e, lookahead=OLD_LOOKAHEAD_M)}
+    out = []
+    for track in tracks:
+        env = make_env(track, obs_type="state", max_steps=max_steps)
+        for name, policy in drivers.items():
+            actor = evaluate.scripted_actor(policy, env)
+            m = jax.device_get(jit(lambda k, a=actor: evaluate.run_episodes(
+                env, a, None, k, num_episodes=episodes, max_steps=max_steps))(jax.random.key(seed)))
+            cat = np.asarray(m.catastrophe)
+            out.append({"track": track, "driver": name, "total_progress": float(np.mean(m.total_progress)),
+                        "catastrophe": float(cat.mean()), "crash_share": float((cat < 0).mean())})
+    return out
+
+
+def format_observation_check(results: Sequence[dict]) -> str:
+    """Markdown table of :func:`observation_check`."""
+    lines = ["| track | limit driver | total progress / episode | catastrophe reward / episode "
+             "| episodes with a catastrophe |", "|---|---|---:|---:|---:|"]
+    for r in results:
+        lines.append(f"| {r['track']} | {r['driver']} | {r['total_progress']:.1f} | {r['catastrophe']:.2f} "
+                     f"| {100 * r['crash_share']:.0f}% |")
+    return "\n".join(lines)

@@ -125,7 +125,7 @@ def test_grip_is_drawn_per_episode_unobserved_and_exact_when_the_spread_is_zero(
     st = jax.tree.map(lambda x: x[0], states)
     other = st.replace(pipeline_state=st.pipeline_state.replace(
         car=st.pipeline_state.car.replace(grip=jnp.float32(3.0), patch=jnp.array([1.0, 0.5]))))
-    np.testing.assert_array_equal(env._state_obs(st.pipeline_state), env._state_obs(other.pipeline_state))
+    np.testing.assert_array_equal(env.state_observation(st.pipeline_state), env.state_observation(other.pipeline_state))
     exact = make_env("michigan", obs_type="state", params=EnvParams(grip_spread=0.0, patch_depth=0.0))
     car = jax.vmap(exact.reset)(keys).pipeline_state.car
     assert np.all(np.asarray(car.grip) == np.float32(P.grip)) and np.all(np.asarray(car.patch)[:, 1] == 0)
@@ -138,3 +138,59 @@ def test_grip_at_is_lower_inside_the_patch_only():
     assert at(500.0) == pytest.approx(0.7 * P.grip, rel=1e-5)
     assert at(500.0 + 0.6 * P.patch_length) == pytest.approx(P.grip)
     assert P.grip > at(500.0 + 0.25 * P.patch_length) > 0.7 * P.grip
+
+
+def _at_the_left_wall(angle, speed=40.0, slip=0.0):
+    """A car on michigan's back straight (road direction +x, s = 100 m), 0.1 m inside the left
+    wall's limit, heading ``angle`` to the left of the road."""
+    tr = make_env("michigan", obs_type="state").track
+    p = float(tr.wall_offset) - P.car_half_width - 0.1
+    f = jnp.float32
+    return tr, _car(speed=speed, slip=slip).replace(xy=jnp.array([100.0, p], jnp.float32), heading=f(angle),
+                                                      s=f(100.0))
+
+
+@pytest.mark.parametrize("angle", [0.05, 0.2])
+def test_a_wall_hit_slows_bounces_and_spins_the_car_and_never_straightens_it(angle):
+    """docs/env.md "Wall contact": speed x wall_speed_factor, the slide replaced by a bounce of
+    restitution x the speed into the wall, a yaw rate of wall_spin x that speed toward the wall,
+    and the angle to the road kept (wall_angle_factor 1)."""
+    tr, car = _at_the_left_wall(angle)
+    new, info = car_lib.car_step(P, tr, car, jnp.int32(4))  # straight, no throttle
+    d = car_lib.dynamics(P, car, 0.0, 0.0, car_lib.grip_at(P, tr, car))
+    into = float(d["speed"]) * np.sin(angle) + float(d["slip"]) * np.cos(angle)
+    assert float(info["damage"]) == 1.0 and into > 0
+    assert float(info["p"]) == pytest.approx(float(tr.wall_offset) - P.car_half_width, abs=1e-4)
+    assert float(info["angle"]) == pytest.approx(angle, abs=2e-3)  # not turned toward the road
+    assert float(new.speed) == pytest.approx(P.wall_speed_factor * float(d["speed"]), rel=1e-5)
+    assert float(new.slip) == pytest.approx(-P.wall_restitution * into, rel=1e-3)  # away from the wall (right)
+    assert float(new.yaw_rate) == pytest.approx(P.wall_spin * into, rel=1e-3)  # nose further left, into the wall
+    # The rule before 2026-12-17 (premise.OLD_WALL): turned toward the road, slide and yaw stopped.
+    old = P.replace(wall_speed_factor=0.6, wall_angle_factor=0.3, wall_restitution=0.0, wall_spin=0.0)
+    new_old, info_old = car_lib.car_step(old, tr, car, jnp.int32(4))
+    assert float(info_old["angle"]) == pytest.approx(0.3 * angle, abs=2e-3)
+    assert float(new_old.slip) == 0.0 and float(new_old.yaw_rate) == 0.0
+    assert float(new_old.speed) == pytest.approx(0.6 * float(d["speed"]), rel=1e-5)
+
+
+def test_a_brush_costs_speed_but_sliding_into_the_wall_crashes_the_car_out():
+    """A car already steering away that touches the wall at 1 m/s loses 70% of its speed once and drives
+    on; one sliding into it at 3 m/s is turned into the wall, hits it again and again and stops (stuck)."""
+    tr = make_env("michigan", obs_type="state").track
+    step = jax.jit(lambda car, a: car_lib.car_step(P, tr, car, a))
+
+    def drive(slip, steps=30):
+        _, car = _at_the_left_wall(0.0, slip=slip)
+        steer = jnp.float32(-0.2)  # right, away from the left wall, at a steady yaw rate
+        car = car.replace(xy=car.xy + jnp.array([0.0, 0.08]), steer=steer,
+                          yaw_rate=car.speed * steer * car_lib.kappa_max(P, car.speed))
+        hits = 0
+        for t in range(steps):
+            car, info = step(car, jnp.int32(5 if t < 2 else 4))  # right for two steps, then straight
+            hits += int(info["damage"])
+        return hits, float(car.speed)
+
+    hits, speed = drive(1.0)
+    assert hits == 1 and 0.25 * 40.0 < speed < 0.35 * 40.0
+    hits, speed = drive(3.0)
+    assert hits >= 5 and speed < P.stuck_speed

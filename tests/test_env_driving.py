@@ -61,10 +61,15 @@ def test_reward_metrics_match_numpy(senv):
     a_np = np.angle(np.exp(1j * (heading - np.arctan2(tan[:, 1], tan[:, 0]))))
     live = ~first
     np.testing.assert_allclose(m["offset"][live], p_np[live], atol=2e-3)
-    np.testing.assert_allclose(m["angle"][live], a_np[live], atol=2e-3)
-    stuck_np = ((m["speed"] < 1.0) | (np.abs(a_np) > np.deg2rad(50))).astype(float)
+    # The env's road direction is a segment next to the nearest track point (at a wall hit: of the
+    # point the car is put back on), which can be the neighbour of the brute-force nearest segment:
+    # the angles agree to one segment's turn. The flags and rewards are then checked on the env's angle.
+    seg_turn = float(np.abs(np.asarray(senv.track.curvature)).max() * senv.track.ds)
+    np.testing.assert_allclose(m["angle"][live], a_np[live], atol=seg_turn + 2e-3)
+    assert np.mean(np.abs(m["angle"][live] - a_np[live]) < 2e-3) > 0.98
+    stuck_np = ((m["speed"] < 1.0) | (np.abs(m["angle"]) > np.deg2rad(50))).astype(float)
     np.testing.assert_array_equal(m["stuck"][live], stuck_np[live])
-    r, tot, pure, cat = _np_reward(m["speed"], a_np, p_np, m["stuck"], m["damage"], float(senv.track.width))
+    r, tot, pure, cat = _np_reward(m["speed"], m["angle"], p_np, m["stuck"], m["damage"], float(senv.track.width))
     for key, ref in (("reward", r), ("total_progress", tot), ("pure_progress", pure), ("catastrophe", cat)):
         np.testing.assert_allclose(m[key][live], ref[live], atol=1e-4, err_msg=key)
     np.testing.assert_allclose(np.asarray(traj.reward), m["reward"], atol=1e-6)
@@ -92,24 +97,47 @@ def _set_pose(state, angle_to_road=None, speed=None):
     return state.replace(pipeline_state=es.replace(car=car))
 
 
-def test_full_throttle_into_wall_damages_but_does_not_end(senv):
+def test_full_throttle_into_wall_is_a_crash_that_ends_only_through_stuck(senv):
+    """A wall hit is a catastrophe step (reward r_cat, the progress term zeroed) but does not end the
+    episode by itself; a car that the wall has stopped or turned round is stuck, and the episode ends
+    after stuck_limit consecutive stuck steps."""
     state = _set_pose(senv.reset(jax.random.key(0)), angle_to_road=0.35, speed=20.0)
     step = jax.jit(senv.step)
-    hits = []
-    for t in range(40):
+    first_hit, stuck_run = None, 0
+    for t in range(60):
         state = step(state, jnp.int32(1))  # straight + accel
-        hits.append(float(state.metrics["damage"]))
         wall = float(senv.track.wall_offset) - senv.params.car_half_width
         assert abs(float(state.pipeline_state.offset)) <= wall + 1e-4
-        assert float(state.done) == 0.0
-    first_hit = hits.index(1.0)
-    assert first_hit < 20
-    # Reward on a damage step is r_cat (the progress term is zeroed).
-    state = _set_pose(senv.reset(jax.random.key(0)), angle_to_road=0.35, speed=20.0)
-    for _ in range(first_hit + 1):
-        state = step(state, jnp.int32(1))
-    assert float(state.reward) == pytest.approx(-2.5)
-    assert float(state.metrics["catastrophe"]) == pytest.approx(-2.5)
+        if first_hit is None and float(state.metrics["damage"]):
+            first_hit = t
+            assert float(state.reward) == pytest.approx(-2.5)
+            assert float(state.metrics["catastrophe"]) == pytest.approx(-2.5)
+        stuck_run = stuck_run + 1 if float(state.metrics["stuck"]) else 0
+        assert float(state.done) == float(stuck_run >= senv.stuck_limit)
+        if float(state.done):
+            break
+    assert first_hit is not None and first_hit < 20 and float(state.done) == 1.0
+    assert float(state.info["terminated"]) == 1.0
+
+
+def test_the_state_observation_looks_400_m_ahead():
+    """Layout of STATE_OBS_LAYOUT; michigan's first turn (radius 250 m) starts at s = 800 m: from
+    s = 460 m the look-ahead sample at 350 m shows it in full, the one at 325 m (15 m short of it)
+    at 40% (the tent), and the nearer ones show nothing."""
+    assert STATE_OBS_SIZE == len(driving_lib.STATE_OBS_LAYOUT) == 28
+    assert driving_lib.LOOKAHEAD_M[0] == 25.0 and driving_lib.LOOKAHEAD_M[-1] == 400.0
+    env = make_env("michigan", obs_type="state")
+    es = env.reset(jax.random.key(0)).pipeline_state
+    xy, road = driving_lib.track_lib.point_at(env.track, jnp.float32(460.0), 0.0)
+    es = es.replace(car=es.car.replace(xy=xy, heading=road, s=jnp.float32(460.0)), offset=jnp.float32(0.0),
+                    angle=jnp.float32(0.0))
+    obs = np.asarray(env.state_observation(es))
+    first = 7 + len(driving_lib.NEAR_M)
+    ahead = obs[first:first + len(driving_lib.LOOKAHEAD_M)]
+    i = driving_lib.LOOKAHEAD_M.index(350.0)
+    assert ahead[i] == pytest.approx(100.0 / 250.0, rel=1e-4) and ahead[i + 1] == pytest.approx(100.0 / 250.0)
+    assert ahead[i - 1] == pytest.approx(0.4 * 100.0 / 250.0, abs=0.04)
+    assert np.all(ahead[:i - 1] == 0.0) and np.all(obs[7:first] == 0.0)
 
 
 def test_standing_still_gets_stuck_and_terminates(senv):

@@ -93,3 +93,30 @@ def test_local_search_window_covers_a_full_speed_step():
     np.testing.assert_allclose(np.asarray(p_l), np.asarray(p_g), atol=1e-4)
     np.testing.assert_allclose(np.asarray(a_l), np.asarray(a_g), atol=1e-5)
     assert float(jnp.max(jnp.abs(track_lib.wrap_ds(tr, s_l - s_g)))) < 1e-2
+
+
+@pytest.mark.parametrize("name", TRACK_NAMES)
+def test_curvature_peak_is_the_sharpest_bend_nearby_weighted_by_a_tent(name):
+    tr = get_track(name)
+    k, peak = np.asarray(tr.curvature, np.float64), np.asarray(tr.curvature_peak)
+    n, w = len(k), int(round(track_lib.PEAK_WINDOW_M / float(tr.ds)))
+    for i in range(0, n, 37):
+        j = np.arange(-w + 1, w)
+        near = k[(i + j) % n] * (1 - np.abs(j) / w)
+        assert peak[i] == pytest.approx(near[np.argmax(np.abs(near))], abs=1e-7)
+    assert np.abs(peak).max() == pytest.approx(np.abs(k).max()) and (np.abs(peak) >= np.abs(k) - 1e-7).all()
+    s = jnp.asarray([0.0, 123.4, float(tr.length) + 10.0])
+    idx = np.round(np.mod(np.asarray(s), float(tr.length)) / float(tr.ds)).astype(int) % n
+    np.testing.assert_array_equal(np.asarray(track_lib.peak_curvature_at(tr, s)), peak[idx])
+
+
+def test_a_bend_between_two_samples_shows_how_far_it_is():
+    """michigan's first turn starts at s = 800 m: from the back straight, the look-ahead sample just
+    before it rises linearly as the car closes in, and the one beyond it shows the full curvature."""
+    tr = get_track("michigan")
+    k_turn = 1 / 250.0
+    for gap in (2.0, 10.0, 20.0):  # how far the turn starts beyond the sample at s + 100 m
+        s = 800.0 - 100.0 - gap
+        before, after = (float(track_lib.peak_curvature_at(tr, s + d)) for d in (100.0, 125.0))
+        assert before == pytest.approx(k_turn * (1 - gap / track_lib.PEAK_WINDOW_M), abs=0.1 * k_turn)
+        assert after == pytest.approx(k_turn, rel=1e-5)

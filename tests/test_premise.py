@@ -19,12 +19,14 @@ def test_premise_rows_cover_paces_perturbers_and_reflexes():
     assert [r.pace for r in rows[: len(premise.PACES)]] == list(premise.PACES)
     assert {r.perturber for r in rows} == set(premise.PERTURBERS)
     assert {(r.reflex, r.threshold) for r in rows if r.reflex != "none"} == set(premise.REFLEX_ROWS)
+    riders = {(r.pace, r.wall) for r in rows if r.pace > 1.0}
+    assert riders == {(p, w) for p in premise.RIDER_PACES for w in premise.WALLS}
 
 
-@pytest.mark.parametrize("check", range(7))
+@pytest.mark.parametrize("check", range(8))
 def test_premise_check_holds(results, check):
     verdicts = premise.checks(results)
-    assert len(verdicts) == 7
+    assert len(verdicts) == 8
     print(premise.format_table(results))
     v = verdicts[check]
     assert v["holds"], f"{v['name']}: {v['detail']}"
@@ -41,3 +43,14 @@ def test_checks_detect_a_missing_trade_off(results):
     failed = {v["name"] for v in premise.checks(flat) if not v["holds"]}
     assert "progress rises with pace" in failed
     assert any(name.startswith("a cautious driver") for name in failed)
+
+
+def test_checks_detect_a_wall_that_is_a_guide_rail(results):
+    """The wall-rider check can fail: under the old wall the riders keep most of the limit driver's reward."""
+    old = [dict(r) for r in results]
+    by_pace = {r["pace"]: r for r in results if r["wall"] == "old" and r["perturber"] == "none"}
+    for r in old:
+        if r["wall"] == "new" and r["pace"] in premise.RIDER_PACES:
+            r["reward"] = by_pace[r["pace"]]["reward"]
+    verdict = premise.checks(old)[-1]
+    assert verdict["name"].startswith("the wall rider") and not verdict["holds"]

@@ -48,14 +48,15 @@ from __future__ import annotations
 
 import flax.struct
 import jax.numpy as jnp
+import numpy as np
 
 from rararl_jax.env import track as track_lib
 
 NUM_ACTIONS = 9
-# [9, 2] (steer target: +1 left / 0 / -1 right, throttle: +1 accel / 0 / -1 brake)
-ACTION_TABLE = jnp.array(
-    [[s, t] for t in (1.0, 0.0, -1.0) for s in (1.0, 0.0, -1.0)], dtype=jnp.float32
-)
+# [9, 2] (steer target: +1 left / 0 / -1 right, throttle: +1 accel / 0 / -1 brake). A NumPy
+# constant, so that importing the env does not start a JAX backend (the CLI may still set the
+# number of CPU devices); index it with jnp.asarray(ACTION_TABLE) in traced code.
+ACTION_TABLE = np.array([[s, t] for t in (1.0, 0.0, -1.0) for s in (1.0, 0.0, -1.0)], dtype=np.float32)
 
 
 @flax.struct.dataclass
@@ -84,8 +85,13 @@ class EnvParams:
         lateral force, pure understeer; 1: it keeps rotating as steered and the
         slide can grow into a spin).
       car_half_width: car half width; the car's centre stays this far inside a wall (m).
-      wall_speed_factor: speed is multiplied by this on a wall hit.
-      wall_angle_factor: the angle to the road is multiplied by this on a hit.
+      wall_speed_factor: the velocity along the wall is multiplied by this on a hit.
+      wall_angle_factor: the heading's angle to the road is multiplied by this on
+        a hit (1: the wall does not straighten the car; the rule before
+        2026-12-17 used 0.3, with speed factor 0.6, no bounce and no spin).
+      wall_restitution: share of the velocity into the wall that comes back
+        out of it (the bounce).
+      wall_spin: yaw rate (rad/s) the impact gives the car, nose toward the wall.
       stuck_speed: speed below which the car counts as stuck (m/s).
       stuck_angle: |angle to road| above which the car counts as stuck (rad).
       beta: reward scale beta of eqs. (1)-(3) (per m/s).
@@ -111,8 +117,10 @@ class EnvParams:
     slip_tau: float = 0.2
     slide_yaw: float = 0.5
     car_half_width: float = 1.0
-    wall_speed_factor: float = 0.6
-    wall_angle_factor: float = 0.3
+    wall_speed_factor: float = 0.3
+    wall_angle_factor: float = 1.0
+    wall_restitution: float = 0.3
+    wall_spin: float = 2.0
     stuck_speed: float = 1.0
     stuck_angle: float = 0.8726646  # 50 deg
     beta: float = 0.025
@@ -254,6 +262,34 @@ def dynamics(params: EnvParams, car: CarState, steer_target, throttle, grip=None
             "demand": demand}
 
 
+def wall_contact(params: EnvParams, speed, slip, angle, side):
+    """The car's motion just after it reaches a wall (docs/env.md, "Wall contact").
+
+    The forward speed is multiplied by ``wall_speed_factor`` (the scrape and
+    the lost momentum). The heading's angle to the road is multiplied by
+    ``wall_angle_factor`` (1: the wall does not straighten the car). The slide
+    is replaced by a bounce: a velocity away from the wall of
+    ``wall_restitution`` times the speed the car had into it. The impact sets
+    a yaw rate of ``wall_spin`` rad/s that turns the nose toward the wall (the
+    rear is thrown out), which the driver has to catch. With restitution and
+    spin 0 the slide and the yaw rate are simply stopped (the rule before
+    2026-12-17: speed factor 0.6, angle factor 0.3).
+
+    Args:
+      params: EnvParams (the ``wall_*`` constants).
+      speed, slip: forward and lateral velocity (m/s) at the wall.
+      angle: heading minus road direction at the contact (rad).
+      side: +1 for the left wall, -1 for the right one.
+
+    Returns:
+      dict of ``speed``, ``slip`` (m/s), ``angle`` (new heading minus road
+      direction, rad) and ``yaw_rate`` (rad/s) after the contact.
+    """
+    into = jnp.maximum(side * (speed * jnp.sin(angle) + slip * jnp.cos(angle)), 0.0)  # m/s into the wall
+    return {"speed": speed * params.wall_speed_factor, "slip": -side * params.wall_restitution * into,
+            "angle": angle * params.wall_angle_factor, "yaw_rate": side * params.wall_spin * into}
+
+
 def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
     """Advance the car one control step and resolve wall contact.
 
@@ -269,22 +305,23 @@ def car_step(params: EnvParams, track: track_lib.Track, car: CarState, action):
       ``angle`` (heading minus road direction, wrapped), ``distance`` (arc
       length travelled along the track this step, signed)).
     """
-    d = dynamics(params, car, ACTION_TABLE[action, 0], ACTION_TABLE[action, 1], grip_at(params, track, car))
+    table = jnp.asarray(ACTION_TABLE)
+    d = dynamics(params, car, table[action, 0], table[action, 1], grip_at(params, track, car))
     xy, heading, speed, slip = car.xy + d["dxy"], d["heading"], d["speed"], d["slip"]
 
     s, p, road_angle = track_lib.project_local(track, xy, car.s)
     p_max = track.wall_offset - params.car_half_width
     hit = jnp.abs(p) > p_max
-    # On a hit: back inside the wall, slowed, turned toward the road direction, slide stopped.
     p_in = jnp.clip(p, -p_max, p_max)
     xy_wall, road_angle_w = track_lib.point_at(track, s, p_in)
     xy = jnp.where(hit, xy_wall, xy)
     angle = wrap_angle(heading - road_angle)
-    heading = jnp.where(hit, road_angle_w + angle * params.wall_angle_factor, heading)
+    contact = wall_contact(params, speed, slip, angle, jnp.sign(p))
+    heading = jnp.where(hit, heading + (contact["angle"] - angle), heading)  # turned only by the rule
     angle = jnp.where(hit, wrap_angle(heading - road_angle_w), angle)
-    speed = jnp.where(hit, speed * params.wall_speed_factor, speed)
-    slip = jnp.where(hit, 0.0, slip)
-    yaw_rate = jnp.where(hit, 0.0, d["yaw_rate"])
+    speed = jnp.where(hit, contact["speed"], speed)
+    slip = jnp.where(hit, contact["slip"], slip)
+    yaw_rate = jnp.where(hit, contact["yaw_rate"], d["yaw_rate"])
     p = jnp.where(hit, p_in, p)
 
     new = CarState(xy=xy, heading=wrap_angle(heading), speed=speed, slip=slip, yaw_rate=yaw_rate,

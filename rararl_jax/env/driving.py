@@ -19,7 +19,7 @@ Episodes end by truncation at ``max_steps`` or by termination after
 
 Observations: ``pixels`` uint8 [84, 84, 12], the last four RGB frames oldest
 first (the first frame repeated after a reset; the stack is ``state.obs``
-itself, not duplicated in the pipeline state); ``state`` float32 [12] (layout
+itself, not duplicated in the pipeline state); ``state`` float32 [28] (layout
 in :data:`STATE_OBS_LAYOUT`).
 """
 
@@ -61,7 +61,16 @@ with _silence_fds():
     from brax.envs import base as brax_base
 
 OBS_TYPES = ("pixels", "state")
-LOOKAHEAD_M = (0.0, 25.0, 50.0, 100.0)
+#: Consecutive stuck steps (0.5 s) after which an episode ends: a car that a wall has spun
+#: round (pointing more than 50 deg off the road) or stopped is out (docs/env.md).
+STUCK_LIMIT = 5
+#: Look-ahead of the state observation: :attr:`~rararl_jax.env.track.Track.curvature_peak`
+#: (the sharpest bend within 25 m, tent-weighted) at these distances ahead, 25 ... 400 m,
+#: so it sees every bend in the next 400 m and how far it is: more than the braking
+#: distance from top speed to the slowest turn of every built-in track (docs/env.md).
+LOOKAHEAD_M = tuple(float(d) for d in range(25, 401, int(track_lib.PEAK_WINDOW_M)))
+#: Where the state observation samples the curvature itself (m ahead): for steering.
+NEAR_M = (0.0, 10.0, 20.0)
 STATE_OBS_LAYOUT = (
     "speed / max_speed",
     "sin(angle to road)",
@@ -69,10 +78,8 @@ STATE_OBS_LAYOUT = (
     "2 p / w (lateral offset, + left)",
     "steering state in [-1, 1] (+ left)",
     "slide velocity / 10 m/s (+ left)",
-    "100 * curvature at s + 0 m",
-    "100 * curvature at s + 25 m",
-    "100 * curvature at s + 50 m",
-    "100 * curvature at s + 100 m",
+    "yaw rate / 1 rad/s (+ left)",
+) + tuple(f"100 * curvature at s + {d:g} m" for d in NEAR_M) + tuple(f"100 * sharpest bend near s + {d:g} m (tent-weighted, +-{track_lib.PEAK_WINDOW_M:g} m)" for d in LOOKAHEAD_M) + (
     "left wall distance / wall offset",
     "right wall distance / wall offset",
 )
@@ -142,7 +149,7 @@ class DrivingEnv(brax_base.Env):
 
     Args:
       track: track name, one of ``TRACK_NAMES``.
-      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [12]).
+      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [28]).
       view: camera for pixels and ``render``: "first_person" or "top_down".
       max_steps: episode length limit (truncation).
       stuck_limit: consecutive stuck steps that end an episode (termination).
@@ -152,7 +159,7 @@ class DrivingEnv(brax_base.Env):
     """
 
     def __init__(self, track: str = "michigan", obs_type: str = "pixels", view: str = "first_person",
-                 max_steps: int = 1000, stuck_limit: int = 50, params: car_lib.EnvParams | None = None,
+                 max_steps: int = 1000, stuck_limit: int = STUCK_LIMIT, params: car_lib.EnvParams | None = None,
                  width: float = 10.0, wall_margin: float = 1.0):
         if obs_type not in OBS_TYPES:
             raise ValueError(f"unknown obs_type {obs_type!r}; allowed: {', '.join(OBS_TYPES)}")
@@ -166,6 +173,7 @@ class DrivingEnv(brax_base.Env):
         self.max_steps, self.stuck_limit = int(max_steps), int(stuck_limit)
         self.params = car_lib.EnvParams() if params is None else params
         self._lookahead = jnp.asarray(LOOKAHEAD_M, jnp.float32)
+        self._near = jnp.asarray(NEAR_M, jnp.float32)
         if obs_type == "pixels":
             _ = self.renderer  # build the world grid now, not inside the first trace
 
@@ -176,7 +184,7 @@ class DrivingEnv(brax_base.Env):
 
     @property
     def observation_size(self):
-        """(84, 84, 12) for pixels, 12 for state."""
+        """(84, 84, 12) for pixels, STATE_OBS_SIZE (28) for state."""
         if self.obs_type == "pixels":
             return (render_lib.IMAGE_SIZE, render_lib.IMAGE_SIZE, 12)
         return STATE_OBS_SIZE
@@ -195,26 +203,27 @@ class DrivingEnv(brax_base.Env):
         """RGB uint8 [84, 84, 3] image of ``env_state`` from ``view`` (default: self.view)."""
         return self.renderer.render(view or self.view, env_state.car.xy, env_state.car.heading)
 
-    def _state_obs(self, es: EnvState):
-        """float32 [12] state observation (layout: STATE_OBS_LAYOUT)."""
+    def state_observation(self, es: EnvState):
+        """float32 [28] state observation (layout: STATE_OBS_LAYOUT)."""
         t, p = self.track, self.params
         wall = t.wall_offset
-        curv = track_lib.curvature_at(t, es.car.s + self._lookahead) * 100.0
+        ahead = track_lib.peak_curvature_at(t, es.car.s + self._lookahead) * 100.0
         head = jnp.stack([
             es.car.speed / p.max_speed, jnp.sin(es.angle), jnp.cos(es.angle),
-            2.0 * es.offset / t.width, es.car.steer, es.car.slip / 10.0,
+            2.0 * es.offset / t.width, es.car.steer, es.car.slip / 10.0, es.car.yaw_rate,
         ])
+        near = track_lib.curvature_at(t, es.car.s + self._near) * 100.0
         walls = jnp.stack([(wall - es.offset) / wall, (wall + es.offset) / wall])
-        return jnp.concatenate([head, curv, walls]).astype(jnp.float32)
+        return jnp.concatenate([head, near, ahead, walls]).astype(jnp.float32)
 
     def _frame(self, es: EnvState):
         if self.obs_type == "pixels":
             return self.render(es)
-        return self._state_obs(es)
+        return self.state_observation(es)
 
     def frame(self, state: brax_base.State):
         """The newest frame of ``state.obs``: uint8 [84, 84, 3] for pixels (the
-        last three channels of the stack), the float32 [12] vector for state."""
+        last three channels of the stack), the float32 [28] vector for state."""
         if self.obs_type == "pixels":
             return state.obs[..., -3:]
         return state.obs
@@ -321,7 +330,7 @@ class DrivingEnv(brax_base.Env):
         if self.obs_type == "pixels":
             obs = self._push_frame(state.obs, new, do_reset)
         else:
-            obs = self._state_obs(new)
+            obs = self.state_observation(new)
         done = jnp.maximum(terminated, truncated)
         info = dict(state.info)  # keeps keys that wrappers (e.g. brax EpisodeWrapper) added
         info.update(first=first, terminated=terminated, truncated=truncated, rng=key)

@@ -143,6 +143,8 @@ class Renderer:
         z = focal_v * cam_height / v
         u = np.arange(n) + 0.5 - n / 2.0
         self._z = jnp.asarray(z, jnp.float32)
+        #: Ground distance (m) of each first-person floor row, from the horizon down: how far the view resolves.
+        self.floor_distance = z
         self._ray_y = jnp.asarray(-u / f, jnp.float32)  # left per metre forward [W]
         self._fx = jnp.asarray(np.repeat(z[:, None], n, 1), jnp.float32)
         self._fy = jnp.asarray(-z[:, None] * u[None, :] / f, jnp.float32)
@@ -150,6 +152,8 @@ class Renderer:
         # Top-down: car at row 60, column 42, heading up.
         r = np.arange(n) + 0.5
         fwd = (60.0 - r) * top_down_scale
+        #: How far ahead of the car (m) the top-down view reaches.
+        self.top_down_ahead = float(fwd.max())
         left = (n / 2.0 - r) * top_down_scale
         self._td_x = jnp.asarray(np.repeat(fwd[:, None], n, 1), jnp.float32)
         self._td_y = jnp.asarray(np.repeat(left[None, :], n, 0), jnp.float32)

@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rararl_jax.env import car as car_lib
 from rararl_jax.env import track as track_lib
 
 # Distances ahead (m) where the driver checks the curvature for its speed.
-_SPEED_LOOKAHEAD = jnp.arange(0.0, 400.0, 5.0)
+_SPEED_LOOKAHEAD = np.arange(0.0, 400.0, 5.0, dtype=np.float32)
 # (+1, 0, -1): the steer target of action columns 0-2 and the throttle of rows 0-2 (car.ACTION_TABLE).
-_SIGNS = jnp.array([1.0, 0.0, -1.0])
+_SIGNS = np.array([1.0, 0.0, -1.0], np.float32)  # NumPy: importing starts no JAX backend
 
 #: The scripted limit driver's default pace (share of the nominal limit speed in turns).
-LIMIT_PACE = 0.98
+LIMIT_PACE = 0.96
 
 
 def _action(steer_col, throttle_row):
@@ -71,6 +72,9 @@ def scripted_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
     dynamics with the nominal grip, the chosen throttle and the road's
     curvature) is closest to ``sigma * exp(-dt / settle_time)``.
 
+    It reads the track itself (curvature every 5 m over the next 400 m);
+    :func:`observed_driver` is the same driver reading only the state observation.
+
     Args:
       key: unused (the driver is deterministic); kept for the common signature.
       env_state: EnvState of one env.
@@ -85,31 +89,107 @@ def scripted_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
       int32 action in [0, 9).
     """
     del key
-    p, t, car = env.params, env.track, env_state.car
+    t, car = env.track, env_state.car
     v = car.speed
-    v_target = target_speed(env, env_state, pace, brake_frac)
+    k_here = track_lib.curvature_at(t, car.s)
+    return _limit_action(env.params, car, env_state.angle, env_state.offset,
+                         target_speed(env, env_state, pace, brake_frac),
+                         k_here, track_lib.curvature_at(t, car.s + v * env.params.dt),
+                         track_lib.curvature_at(t, car.s + 0.5 * preview_time * v), preview_time, settle_time)
+
+
+def _limit_action(p, car, angle, offset, v_target, k_here, k_next, k_turn_in, preview_time, settle_time):
+    """The limit driver's action from the car's motion, its speed target and the road's
+    curvature here, one step ahead (``k_next``) and half a preview ahead (``k_turn_in``)."""
+    v = car.speed
     # Friction circle (nominal grip): throttle only where the turn leaves room
     # for it (pulsed at the limit: one step may ask for 10% more), brake on the
     # straight before a turn, or in it only when far too fast.
-    lat = v**2 * jnp.abs(track_lib.curvature_at(t, car.s + v * p.dt)) + jnp.abs(car.slip) / p.slip_tau
+    lat = v**2 * jnp.abs(k_next) + jnp.abs(car.slip) / p.slip_tau
     can_accel = jnp.hypot(p.accel, lat) <= 1.1 * p.grip
     can_brake = (jnp.hypot(p.brake, lat) <= p.grip) | (v > v_target + 3.0)
     row = jnp.where((v < v_target - 0.5) & can_accel, 0, jnp.where((v > v_target) & can_brake, 2, 1))
-    throttle = _SIGNS[row]
+    throttle = jnp.asarray(_SIGNS)[row]
 
-    angle = env_state.angle
-    k_here = track_lib.curvature_at(t, car.s)
     # Turn-in: how much more the road bends half a preview ahead (1.5x, to steer in early).
-    k_ahead = 1.5 * (track_lib.curvature_at(t, car.s + 0.5 * preview_time * v) - k_here)
-    sigma = _sigma(p, env_state.offset, v, car.slip, angle, preview_time, k_ahead)
+    k_ahead = 1.5 * (k_turn_in - k_here)
+    sigma = _sigma(p, offset, v, car.slip, angle, preview_time, k_ahead)
     nxt = car_lib.dynamics(p, car, _SIGNS, throttle, grip=p.grip)
     angle_next = angle + nxt["dheading"] - k_here * v * p.dt
     v_lat = _across_road(v, car.slip, angle)
     v_lat_next = _across_road(nxt["speed"], nxt["slip"], angle_next)
-    p_next = env_state.offset + 0.5 * p.dt * (v_lat + v_lat_next)
+    p_next = offset + 0.5 * p.dt * (v_lat + v_lat_next)
     sigma_next = _sigma(p, p_next, nxt["speed"], nxt["slip"], angle_next, preview_time, k_ahead)
     steer_col = jnp.argmin(jnp.abs(sigma_next - sigma * jnp.exp(-p.dt / settle_time)))
     return _action(steer_col, row)
+
+
+def observed_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: float = 0.9,
+                    preview_time: float = 0.3, settle_time: float = 0.5, lookahead: float = 400.0):
+    """:func:`scripted_driver` that sees only the state observation (no track data).
+
+    It decodes :meth:`~rararl_jax.env.driving.DrivingEnv.state_observation`
+    (speed, angle, offset, steering, slide, yaw rate, the curvature here and
+    the sharpest curvature on each 25 m stretch of the look-ahead) with the
+    physics constants a driver knows (nominal grip, brakes, road width), and
+    drives like the limit driver. Where a bend starts it reads from two
+    neighbouring samples (the nearer one shows it scaled by how close it is).
+    ``lookahead`` (m) ignores bends that start beyond it: with 100 m (as far as
+    the observation before 2026-12-17 saw) it cannot brake in time from the
+    back straight.
+
+    Args:
+      key: unused; kept for the common signature.
+      env_state: EnvState of one env.
+      env: the DrivingEnv (``obs_type`` may be either: the state observation is
+        computed from ``env_state``).
+      pace, brake_frac, preview_time, settle_time: as in :func:`scripted_driver`.
+      lookahead: metres of the observation's look-ahead the driver uses.
+
+    Returns:
+      int32 action in [0, 9).
+    """
+    del key
+    from rararl_jax.env import driving  # the layout of the observation (driving imports this module)
+
+    return drive_on_observation(env.state_observation(env_state), env.params, env.track.width,
+                                jnp.asarray(driving.NEAR_M), jnp.asarray(driving.LOOKAHEAD_M), pace,
+                                brake_frac, preview_time, settle_time, lookahead)
+
+
+def drive_on_observation(obs, params, width, near, windows, pace: float = LIMIT_PACE, brake_frac: float = 0.9,
+                         preview_time: float = 0.3, settle_time: float = 0.5, lookahead: float = 400.0):
+    """The limit driver's action from a state observation alone (see :func:`observed_driver`).
+
+    Args:
+      obs: float32 [28] state observation (``driving.STATE_OBS_LAYOUT``).
+      params: EnvParams (the driver's knowledge of the car: nominal grip, brakes, dt).
+      width: road width w (m), to read the offset 2p/w in metres.
+      near: [3] where the observation samples the curvature (m ahead; ``driving.NEAR_M``).
+      windows: [16] where it samples the tent-weighted bends (m ahead; ``driving.LOOKAHEAD_M``).
+      lookahead: bends starting at or beyond this many metres are ignored.
+    """
+    v = obs[0] * params.max_speed
+    angle = jnp.arctan2(obs[1], obs[2])
+    zero = jnp.float32(0.0)
+    car = car_lib.CarState(xy=jnp.zeros(2), heading=zero, speed=v, slip=10.0 * obs[5], yaw_rate=obs[6],
+                           steer=obs[4], s=zero, grip=params.grip, patch=jnp.zeros(2))
+    n = near.shape[0]
+    k_near, peaks = obs[7:7 + n] / 100.0, jnp.abs(obs[7 + n:7 + n + windows.shape[0]]) / 100.0
+    # A bend that starts between two samples d_i < D <= d_i + W shows in sample i scaled by
+    # 1 - (D - d_i) / W and in full in sample i + 1: its curvature and where it starts.
+    w = windows[1] - windows[0]
+    k = jnp.maximum(peaks, jnp.append(peaks[1:], 0.0))
+    start = windows + w * (1.0 - peaks / jnp.maximum(k, 1e-9))
+    k = jnp.concatenate([jnp.abs(k_near), jnp.where(start < lookahead, k, 0.0)])
+    start = jnp.concatenate([near, start])
+    share = pace**2
+    room = jnp.maximum(start - v * params.dt, 0.0)
+    v2 = share * params.grip / jnp.maximum(k, 1e-6) + 2.0 * brake_frac * share * params.brake * room
+    v_target = jnp.minimum(params.max_speed, jnp.sqrt(jnp.min(v2)))
+    curvature = lambda d: jnp.interp(d, near, k_near)  # noqa: E731
+    return _limit_action(params, car, angle, 0.5 * width * obs[3], v_target, k_near[0], curvature(v * params.dt),
+                         curvature(0.5 * preview_time * v), preview_time, settle_time)
 
 
 #: Reflex defences of :func:`defended_driver`, by code.

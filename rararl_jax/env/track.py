@@ -31,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 TRACK_NAMES = ("michigan", "oval", "road")
+#: Half-width (m) of the tent over which :attr:`Track.curvature_peak` looks for the sharpest bend.
+PEAK_WINDOW_M = 25.0
 
 
 @flax.struct.dataclass
@@ -42,6 +44,12 @@ class Track:
       tangent: [N, 2] float32 unit tangents at the points.
       angle: [N] float32 tangent (road direction) angle, radians.
       curvature: [N] float32 signed curvature (1/m, positive = left turn).
+      curvature_peak: [N] float32 the sharpest bend near point i, tent-weighted:
+        the signed curvature ``k(s_i + x)`` of largest ``|k(s_i + x)| (1 - |x| / W)``
+        over ``|x| < W = PEAK_WINDOW_M``, times that weight. Samples every ``W``
+        metres miss no bend between them, and a bend that starts between two
+        samples shows in the nearer one scaled by how close it is, so the
+        distance to it is seen to the metre, not to the spacing.
       length: float32 scalar, total arc length (metres).
       ds: float32 scalar, spacing between points (metres).
       width: float32 scalar road width w (metres).
@@ -53,6 +61,7 @@ class Track:
     tangent: jnp.ndarray
     angle: jnp.ndarray
     curvature: jnp.ndarray
+    curvature_peak: jnp.ndarray
     length: jnp.ndarray
     ds: jnp.ndarray
     width: jnp.ndarray
@@ -195,6 +204,15 @@ def track_geometry(name: str, spacing: float = 2.0):
     }
 
 
+def _tent_peak(curvature: np.ndarray, ds: float, half_width: float) -> np.ndarray:
+    """For each point i, ``w_j k[i + j]`` of largest magnitude over ``|j| < half_width / ds``
+    (wrapped), with the tent weight ``w_j = 1 - |j| ds / half_width``."""
+    n = max(1, int(round(half_width / ds)))
+    j = np.arange(-n + 1, n)
+    shifts = np.stack([np.roll(curvature, -int(o)) for o in j]) * (1.0 - np.abs(j) / n)[:, None]
+    return np.take_along_axis(shifts, np.argmax(np.abs(shifts), axis=0)[None], axis=0)[0]
+
+
 def get_track(name: str = "michigan", width: float = 10.0, wall_margin: float = 1.0) -> Track:
     """Build a built-in :class:`Track` by name.
 
@@ -220,6 +238,7 @@ def get_track(name: str = "michigan", width: float = 10.0, wall_margin: float = 
         tangent=jnp.asarray(np.stack([np.cos(ang), np.sin(ang)], -1), jnp.float32),
         angle=jnp.asarray(ang, jnp.float32),
         curvature=jnp.asarray(g["curvature"], jnp.float32),
+        curvature_peak=jnp.asarray(_tent_peak(g["curvature"], g["ds"], PEAK_WINDOW_M), jnp.float32),
         length=jnp.float32(g["length"]),
         ds=jnp.float32(g["ds"]),
         width=jnp.float32(width),
@@ -322,6 +341,12 @@ def curvature_at(track: Track, s):
     """Signed curvature (1/m) at arc length s (nearest point; s may be an array)."""
     i = jnp.round(jnp.mod(s, track.length) / track.ds).astype(jnp.int32) % track.num_points
     return track.curvature[i]
+
+
+def peak_curvature_at(track: Track, s):
+    """:attr:`Track.curvature_peak` at arc length s (1/m, nearest point; s may be an array)."""
+    i = jnp.round(jnp.mod(s, track.length) / track.ds).astype(jnp.int32) % track.num_points
+    return track.curvature_peak[i]
 
 
 def wrap_ds(track: Track, ds):
