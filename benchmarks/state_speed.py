@@ -106,8 +106,9 @@ def _learn_vmapped(s, st):
     def one(agent, key):
         k = jax.random.split(key, 4)
         batch = jax.tree.map(stack, train._sample(s, p, st.replay, k[0]), train._sample(s, a, st.replay, k[1]))
-        mask = jnp.stack([train._mask(s, p, k[2], rates[0]), train._mask(s, a, k[3], rates[1])])
-        agent, _ = jax.vmap(lambda g, b, m: dqn.update(g, b, m, p.network.apply, p.optimizer))(agent, batch, mask)
+        (hp, mp), (ha, ma) = train._mask(s, p, k[2], rates[0]), train._mask(s, a, k[3], rates[1])
+        agent, _ = jax.vmap(lambda g, b, m, h: dqn.update(g, b, m, p.network.apply, p.optimizer, h))(
+            agent, batch, stack(mp, ma), stack(hp, ha))
         return agent, None
 
     agent, _ = jax.lax.scan(one, agent, jax.random.split(keys.learn[0], s.updates_per_iter))

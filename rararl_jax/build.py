@@ -54,6 +54,7 @@ def build_network(agent: AgentConfig, obs_type: str) -> EnsembleQNetwork:
         torso="nature" if obs_type == "pixels" else "mlp",
         mlp_features=tuple(agent.mlp_features),
         hidden=agent.hidden,
+        layer_norm=agent.layer_norm,
     )
 
 
@@ -113,7 +114,7 @@ def learner_spec(config: Config, actor_id: int) -> AgentSpec:
         name=name, actor_id=actor_id,
         risk_sign=ensemble.RISK_SEEKING if actor_id == schedule.ADVERSARY else ensemble.RISK_AVERSE,
         config=agent, network=build_network(agent, config.env.obs_type),
-        optimizer=dqn.make_optimizer(agent.learning_rate),
+        optimizer=dqn.make_optimizer(agent.learning_rate, agent.adam_eps),
         epsilon=epsilon,
     )
 

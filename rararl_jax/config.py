@@ -76,6 +76,8 @@ class AgentConfig:
     """lambda in eqs. (1)/(2): protagonist Q - lambda Var, adversary Q + lambda Var."""
     learning_rate: float = 1e-4
     """Adam learning rate."""
+    adam_eps: float = 1e-8
+    """Adam's epsilon (a stabiliser: a larger one damps the steps of parameters whose gradients are small)."""
     mask_rate: float = 1.0
     """Poisson rate of the bootstrap mask (1.0 = true bootstrap; the paper's literal q is 0.03)."""
     heads_per_update: int = 5
@@ -84,6 +86,9 @@ class AgentConfig:
     """Hidden sizes of the MLP torso used for ``state`` observations."""
     hidden: int = 512
     """Width of the dense layer after the torso."""
+    layer_norm: bool = False
+    """LayerNorm before each ReLU of the MLP torso and the dense layer after it (``state``
+    observations only; a stabiliser, not part of the paper's algorithm)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -224,6 +229,10 @@ SCALE_KEYS = frozenset(
         "protagonist.hidden",
         "adversary.mlp_features",
         "adversary.hidden",
+        "protagonist.layer_norm",
+        "adversary.layer_norm",
+        "protagonist.adam_eps",
+        "adversary.adam_eps",
         "schedule.xi",
         "train.total_steps",
         "train.replay_capacity",

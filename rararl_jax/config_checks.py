@@ -90,7 +90,7 @@ def _check_agents(config) -> None:
                 f"config key '{agent}.heads_per_update' must be <= {agent}.num_heads "
                 f"({a.num_heads}); got {a.heads_per_update}"
             )
-        for key in ("learning_rate", "mask_rate"):
+        for key in ("learning_rate", "mask_rate", "adam_eps"):
             if getattr(a, key) <= 0:
                 raise ConfigError(f"config key '{agent}.{key}' must be > 0; got {getattr(a, key)}")
         if a.risk_lambda < 0:

@@ -195,12 +195,13 @@ def _sample(s: _Setup, spec: build.AgentSpec, replay: Any, key: Array) -> replay
     return s.replay.sample(replay, key, spec.actor_id)
 
 
-def _mask(s: _Setup, spec: build.AgentSpec, key: Array, rate: Array) -> Array:
-    """The update's bootstrap weights [B, k] (all ones for plain DQN, k = 1)."""
+def _mask(s: _Setup, spec: build.AgentSpec, key: Array, rate: Array) -> tuple[Array | None, Array]:
+    """The heads the update trains [m] and their bootstrap weights [B, m] (plain DQN, k = 1:
+    no subset, all-ones weights)."""
     b, k = s.config.train.batch_size, spec.config.num_heads
     if k == 1:
-        return jnp.ones((b, 1), jnp.float32)
-    return ensemble.bootstrap_mask(key, b, k, rate, spec.config.heads_per_update)
+        return None, jnp.ones((b, 1), jnp.float32)
+    return ensemble.bootstrap_heads(key, b, k, rate, spec.config.heads_per_update)
 
 
 def _updates(s: _Setup, spec: build.AgentSpec, agent: dqn.AgentState, rate: Array, replay: Any,
@@ -210,7 +211,8 @@ def _updates(s: _Setup, spec: build.AgentSpec, agent: dqn.AgentState, rate: Arra
     def one(agent, key):
         k_sample, k_mask = jax.random.split(key)
         batch = _sample(s, spec, replay, k_sample)
-        agent, info = dqn.update(agent, batch, _mask(s, spec, k_mask, rate), spec.network.apply, spec.optimizer)
+        heads, mask = _mask(s, spec, k_mask, rate)
+        agent, info = dqn.update(agent, batch, mask, spec.network.apply, spec.optimizer, heads)
         return agent, (info["loss"], info["q_mean"])
 
     agent, (loss, q) = jax.lax.scan(one, agent, jax.random.split(key, s.updates_per_iter))

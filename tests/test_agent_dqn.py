@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rararl_jax.agent import (
-    EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, masked_td_loss,
+    EnsembleQNetwork, Transition, bootstrap_heads, bootstrap_mask, init_agent, make_optimizer, masked_td_loss,
     maybe_sync_target, sync_target, update,
 )
 
@@ -134,3 +134,27 @@ def test_init_agent_seeds_differ_and_targets_equal():
     chex.assert_trees_all_equal(s0.params, s0.target_params)
     assert not np.allclose(s0.params["params"]["heads"]["kernel"], s1.params["params"]["heads"]["kernel"])
     assert int(s0.num_updates) == 0
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+def test_training_only_the_drawn_heads_is_the_full_masked_update(tf):
+    """bootstrap_heads + heads=... computes only the m trained heads: the same loss, gradients and
+    update as the [B, k] mask that is zero outside them (and the same draw as bootstrap_mask)."""
+    st, opt = _agent()
+    batch = _batch(1)
+    key = jax.random.key(7)
+    heads, counts = bootstrap_heads(key, B, K, 1.0, 2)
+    mask = bootstrap_mask(key, B, K, 1.0, 2)
+    assert heads.shape == (2,) and counts.shape == (B, 2) and bool(jnp.all(jnp.diff(heads) > 0))
+    np.testing.assert_array_equal(np.asarray(mask)[:, np.asarray(heads)], np.asarray(counts))
+    assert float(jnp.abs(mask).sum()) == float(counts.sum())
+    loss = lambda p, m, h: masked_td_loss(p, st.target_params, NET.apply, batch, m, h)[0]  # noqa: E731
+    full, g_full = tf(jax.value_and_grad(lambda p: loss(p, mask, None)))(st.params)
+    sub, g_sub = tf(jax.value_and_grad(lambda p: loss(p, counts, heads)))(st.params)
+    assert float(sub) == pytest.approx(float(full), rel=1e-6)
+    chex.assert_trees_all_close(g_sub, g_full, rtol=1e-5, atol=1e-7)
+    q = NET.apply(st.params, batch.obs)
+    np.testing.assert_allclose(NET.apply(st.params, batch.obs, heads=heads), q[:, np.asarray(heads)], rtol=1e-6)
+    a, _ = tf(lambda s_: update(s_, batch, mask, NET.apply, opt))(st)
+    b, _ = tf(lambda s_: update(s_, batch, counts, NET.apply, opt, heads))(st)
+    chex.assert_trees_all_close(a.params, b.params, rtol=1e-5, atol=1e-7)

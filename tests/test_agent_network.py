@@ -52,6 +52,32 @@ def test_mlp_forward_and_batched_heads_equal_separate_heads():
         np.testing.assert_allclose(np.asarray(q[:, i]), qi, rtol=1e-5, atol=1e-5)
 
 
+def test_layer_norm_torso_normalises_before_each_relu():
+    """layer_norm=True: a LayerNorm (scale 1, bias 0 at init) before the ReLU of every MLP layer and of the
+    shared Dense; the output equals that recomputed by hand, and only some heads can be asked for."""
+    net = EnsembleQNetwork(num_heads=3, num_actions=4, torso="mlp", mlp_features=(16,), hidden=8, layer_norm=True)
+    x = jax.random.normal(jax.random.key(5), (6, 7))
+    params = net.init(jax.random.key(0), x)
+    p = params["params"]
+    assert set(p["torso"]) == {"Dense_0", "LayerNorm_0"} and "shared_norm" in p
+
+    def ln(h, scale, bias):
+        h = (h - h.mean(-1, keepdims=True)) / np.sqrt(h.var(-1, keepdims=True) + 1e-6)
+        return h * scale + bias
+
+    t = p["torso"]
+    h = np.maximum(ln(x @ t["Dense_0"]["kernel"] + t["Dense_0"]["bias"], t["LayerNorm_0"]["scale"],
+                      t["LayerNorm_0"]["bias"]), 0)
+    h = np.maximum(ln(h @ p["shared"]["kernel"] + p["shared"]["bias"], p["shared_norm"]["scale"],
+                      p["shared_norm"]["bias"]), 0)
+    ref = (h @ p["heads"]["kernel"] + p["heads"]["bias"]).reshape(6, 3, 4)
+    np.testing.assert_allclose(np.asarray(net.apply(params, x)), ref, rtol=1e-4, atol=1e-5)
+    sub = net.apply(params, x, heads=jnp.array([2, 0]))
+    np.testing.assert_allclose(np.asarray(sub), ref[:, [2, 0]], rtol=1e-4, atol=1e-5)
+    plain = EnsembleQNetwork(num_heads=3, num_actions=4, torso="mlp", mlp_features=(16,), hidden=8)
+    assert "shared_norm" not in plain.init(jax.random.key(0), x)["params"]
+
+
 def test_bad_torso_and_rank():
     with pytest.raises(ValueError, match="torso"):
         EnsembleQNetwork(2, torso="resnet").init(jax.random.key(0), jnp.zeros((1, 4)))

@@ -102,6 +102,8 @@ def test_set_overrides_and_types():
         (("bsdqn", "cpu", ("schedule.protagonist=human",)), "must be one of learned, scripted"),
         (("bsdqn", "cpu", ("train.frame_capacity=100",)), "'train.frame_capacity' \\(100\\) is too small"),
         (("bsdqn", "cpu", ("train.frame_capacity=-1",)), "'train.frame_capacity' must be >= 0"),
+        (("bsdqn", "cpu", ("protagonist.adam_eps=0",)), "'protagonist.adam_eps' must be > 0"),
+        (("bsdqn", "cpu", ("protagonist.layer_norm=yes please",)), "'protagonist.layer_norm' must be true/false"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, match):

@@ -98,6 +98,7 @@ def masked_td_loss(
     apply_fn: ApplyFn,
     batch: Any,
     mask: jax.Array,
+    heads: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Bootstrap-masked Huber (delta = 1) TD loss, per-head targets.
 
@@ -108,15 +109,23 @@ def masked_td_loss(
       batch: a :class:`~rararl_jax.agent.replay.Transition` (or anything with
         ``obs [B, ...]``, ``action int [B]``, ``ret float [B]``,
         ``discount float [B]``, ``next_obs [B, ...]``).
-      mask: float [B, k] bootstrap weights (:func:`bootstrap_mask`).
+      mask: float [B, k] bootstrap weights (:func:`bootstrap_mask`), or [B, m]
+        weights of the heads ``heads`` (:func:`bootstrap_heads`).
+      heads: optional int [m]: only these heads enter the loss (and only they are
+        computed, ``apply_fn(params, obs, heads=heads)``); the same loss as the
+        [B, k] mask that is zero outside them.
 
     Returns:
       ``(loss, aux)``: scalar loss; aux dict with ``q_mean``, the mean chosen
       Q over batch and heads.
     """
     chex.assert_rank([batch.action, batch.ret, batch.discount, mask], [1, 1, 1, 2])
-    q = apply_fn(params, batch.obs)  # [B, k, A]
-    q_next = apply_fn(target_params, batch.next_obs)  # [B, k, A]
+    if heads is None:
+        q = apply_fn(params, batch.obs)  # [B, k, A]
+        q_next = apply_fn(target_params, batch.next_obs)  # [B, k, A]
+    else:
+        q = apply_fn(params, batch.obs, heads=heads)  # [B, m, A]
+        q_next = apply_fn(target_params, batch.next_obs, heads=heads)
     chex.assert_equal_shape([q[..., 0], mask])
     q_sa = jnp.take_along_axis(
         q, batch.action.astype(jnp.int32)[:, None, None], axis=2
@@ -137,15 +146,17 @@ def update(
     mask: jax.Array,
     apply_fn: ApplyFn,
     optimizer: optax.GradientTransformation,
+    heads: jax.Array | None = None,
 ) -> tuple[AgentState, dict[str, jax.Array]]:
     """One masked TD gradient step (Algorithm 1, "Update Q^i with RB and M_i").
 
     Args:
       agent_state: current :class:`AgentState`.
       batch: sampled transitions (see :func:`masked_td_loss`).
-      mask: float [B, k] bootstrap weights.
+      mask: float [B, k] bootstrap weights, or [B, m] with ``heads``.
       apply_fn: ``network.apply`` (static, close over it or pass via partial).
       optimizer: the optimizer that made ``agent_state.opt_state``.
+      heads: optional int [m], the heads this update trains (see :func:`masked_td_loss`).
 
     Returns:
       ``(new_state, info)``; info holds ``loss`` and ``q_mean`` (see
@@ -153,7 +164,7 @@ def update(
     """
     grad_fn = jax.value_and_grad(masked_td_loss, has_aux=True)
     (loss, aux), grads = grad_fn(
-        agent_state.params, agent_state.target_params, apply_fn, batch, mask
+        agent_state.params, agent_state.target_params, apply_fn, batch, mask, heads
     )
     updates, opt_state = optimizer.update(grads, agent_state.opt_state, agent_state.params)
     params = optax.apply_updates(agent_state.params, updates)

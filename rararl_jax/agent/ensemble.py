@@ -171,21 +171,22 @@ def poisson_by_inversion(key: jax.Array, rate: jax.Array | float, shape: tuple[i
     return jnp.sum(u[..., None] >= cdf, axis=-1).astype(jnp.float32)
 
 
-def bootstrap_mask(
+def bootstrap_heads(
     key: jax.Array,
     batch: int,
     k: int,
     rate: jax.Array | float = 1.0,
     heads_per_update: int = 5,
-) -> jax.Array:
-    """Bootstrap weights ``[batch, k]`` for one update (Sec. IV-B, Alg. 1).
+) -> tuple[jax.Array, jax.Array]:
+    """The heads one update trains and their bootstrap weights (Sec. IV-B, Alg. 1).
 
     Reading (docs/paper_notes.md): integer Poisson(rate) counts per
     (sample, head) -- rate 1 is a true bootstrap with replacement, drawn by
-    :func:`poisson_by_inversion` up to ``MAX_INVERSION_RATE`` -- zeroed
-    outside a random subset of ``heads_per_update`` heads, the same subset for
-    the whole batch, redrawn per update. The paper's literal ``q = 0.03`` is
-    ``rate=0.03`` (then most entries are 0).
+    :func:`poisson_by_inversion` up to ``MAX_INVERSION_RATE`` -- for a random
+    subset of ``heads_per_update`` heads, the same subset for the whole batch,
+    redrawn per update. The paper's literal ``q = 0.03`` is ``rate=0.03``
+    (then most counts are 0). :func:`bootstrap_mask` is the same draw as a
+    [batch, k] mask with zeros outside the subset.
 
     Args:
       key: typed PRNG key.
@@ -195,7 +196,8 @@ def bootstrap_mask(
       heads_per_update: heads trained per update (static, clipped to k).
 
     Returns:
-      float32 [B, k] of non-negative integer counts.
+      ``(heads, counts)``: int32 [m] the subset in increasing order and float32
+      [B, m] its non-negative integer counts, m = min(heads_per_update, k).
     """
     if heads_per_update < 1:
         raise ValueError(f"heads_per_update must be >= 1, got {heads_per_update}")
@@ -207,9 +209,18 @@ def bootstrap_mask(
     else:
         counts = (exact if float(rate) > MAX_INVERSION_RATE else inverted)(jnp.float32(rate), k_counts)
     if heads_per_update >= k:
-        return counts
-    # rank of each head under a random permutation; keep ranks < heads_per_update
-    order = jax.random.permutation(k_heads, k)
-    ranks = jnp.zeros((k,), jnp.int32).at[order].set(jnp.arange(k, dtype=jnp.int32))
-    keep = (ranks < heads_per_update).astype(jnp.float32)  # [k]
-    return counts * keep[None, :]
+        return jnp.arange(k, dtype=jnp.int32), counts
+    heads = jnp.sort(jax.random.permutation(k_heads, k)[:heads_per_update]).astype(jnp.int32)
+    return heads, jnp.take(counts, heads, axis=1)
+
+
+def bootstrap_mask(
+    key: jax.Array,
+    batch: int,
+    k: int,
+    rate: jax.Array | float = 1.0,
+    heads_per_update: int = 5,
+) -> jax.Array:
+    """:func:`bootstrap_heads` as float32 [batch, k] weights, zero outside the trained heads."""
+    heads, counts = bootstrap_heads(key, batch, k, rate, heads_per_update)
+    return jnp.zeros((batch, k), jnp.float32).at[:, heads].set(counts)

@@ -74,16 +74,18 @@ class NatureTorso(nn.Module):
 
 
 class MLPTorso(nn.Module):
-    """ReLU MLP for float32 state vectors [B, D]."""
+    """ReLU MLP for float32 state vectors [B, D], optionally with LayerNorm before each ReLU."""
 
     features: Sequence[int] = (256, 256)
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         """Args: x float [B, D]. Returns [B, features[-1]]."""
         x = x.astype(jnp.float32)
         for f in self.features:
-            x = nn.relu(nn.Dense(f)(x))
+            x = nn.Dense(f)(x)
+            x = nn.relu(nn.LayerNorm()(x) if self.layer_norm else x)
         return x
 
 
@@ -97,6 +99,9 @@ class EnsembleQNetwork(nn.Module):
         (state vectors, float32 [B, D]).
       mlp_features: hidden sizes of the MLP torso.
       hidden: width of the shared Dense after the torso (512 in the paper).
+      layer_norm: LayerNorm before the ReLU of every MLP-torso layer and of the
+        shared Dense (``torso="mlp"`` only; a stabiliser of the state learner,
+        docs/learning_premise.md).
       conv_impl: conv formulation of the Nature torso, see
         :class:`NatureTorso` (``None``: ``"dot"`` on CPU, ``"lax"`` else).
     """
@@ -107,26 +112,51 @@ class EnsembleQNetwork(nn.Module):
     mlp_features: Sequence[int] = (256, 256)
     hidden: int = 512
     conv_impl: str | None = None
+    layer_norm: bool = False
 
     @nn.compact
-    def __call__(self, obs: jax.Array) -> jax.Array:
-        """Q-values of every head.
+    def __call__(self, obs: jax.Array, heads: jax.Array | None = None) -> jax.Array:
+        """Q-values of every head, or of the heads ``heads`` only.
 
         Args:
           obs: uint8 [B, H, W, C] pixels (``torso="nature"``) or float32
             [B, D] states (``torso="mlp"``).
+          heads: optional int [m] head indices: only these heads are computed
+            (an update trains ``heads_per_update`` of the k heads, and needs no others).
 
         Returns:
-          float32 [B, k, A]: ``q[b, i, a] = Q^i(s_b, a)``.
+          float32 [B, k, A]: ``q[b, i, a] = Q^i(s_b, a)``; with ``heads``,
+          [B, m, A] with ``q[b, j, a] = Q^{heads[j]}(s_b, a)``.
         """
         if self.torso == "nature":
             chex.assert_rank(obs, 4)
             h = NatureTorso(self.conv_impl, name="torso")(obs)
         elif self.torso == "mlp":
             chex.assert_rank(obs, 2)
-            h = MLPTorso(tuple(self.mlp_features), name="torso")(obs)
+            h = MLPTorso(tuple(self.mlp_features), self.layer_norm, name="torso")(obs)
         else:
             raise ValueError(f"torso must be one of {TORSOS}, got {self.torso!r}")
-        h = nn.relu(nn.Dense(self.hidden, name="shared")(h))
-        q = nn.Dense(self.num_heads * self.num_actions, name="heads")(h)
-        return q.reshape((q.shape[0], self.num_heads, self.num_actions))  # [B, k, A]
+        h = nn.Dense(self.hidden, name="shared")(h)
+        if self.layer_norm and self.torso == "mlp":
+            h = nn.LayerNorm(name="shared_norm")(h)
+        h = nn.relu(h)
+        return _Heads(self.num_heads, self.num_actions, name="heads")(h, heads)
+
+
+class _Heads(nn.Module):
+    """The k heads as one ``Dense(k * A)`` (the parameters of ``nn.Dense``: ``kernel``
+    [hidden, k * A], ``bias`` [k * A], same initialisers), optionally only some of them."""
+
+    num_heads: int
+    num_actions: int
+
+    @nn.compact
+    def __call__(self, h: jax.Array, heads: jax.Array | None) -> jax.Array:
+        k, a = self.num_heads, self.num_actions
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (h.shape[-1], k * a))
+        bias = self.param("bias", nn.initializers.zeros_init(), (k * a,))
+        if heads is None:
+            return (h @ kernel + bias).reshape((h.shape[0], k, a))  # [B, k, A]
+        kernel = jnp.take(kernel.reshape(-1, k, a), heads, axis=1)  # [hidden, m, A]
+        bias = jnp.take(bias.reshape(k, a), heads, axis=0)  # [m, A]
+        return jnp.einsum("bh,hma->bma", h, kernel) + bias  # [B, m, A]
