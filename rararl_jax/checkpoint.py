@@ -21,11 +21,19 @@ checksums in a ``checksums.json`` beside their arrays. Checkpoints written
 before checksums existed restore unverified.
 
 Typed PRNG keys are stored as their raw ``key_data`` and re-wrapped on restore.
+
+orbax's advice about the checkpoint cadence (absl's ``Waiting for previous save
+to complete took ... consider checkpointing less frequently``) is filtered out
+of absl's logger (:class:`CadenceFilter`): :meth:`Checkpointer.save` blocks until
+its save is written, and orbax counts that wait as the next save waiting for
+this one, so the message describes the project's own choice, not a problem.
+Every other orbax message, errors included, still reaches the terminal.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import zlib
 from pathlib import Path
@@ -117,6 +125,22 @@ class _Unusable(CheckpointError):
         self.step, self.reason = step, reason
 
 
+class CadenceFilter(logging.Filter):
+    """Drops orbax's checkpoint-cadence advice (``Waiting for previous save to complete took ...``); keeps the rest."""
+
+    PREFIX = "Waiting for previous save to complete took"
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (isinstance(record.msg, str) and record.msg.startswith(self.PREFIX))
+
+
+def quiet_cadence_warnings() -> None:
+    """Install :class:`CadenceFilter` on absl's logger (where orbax logs), once per process."""
+    absl_logger = logging.getLogger("absl")
+    if not any(isinstance(f, CadenceFilter) for f in absl_logger.filters):
+        absl_logger.addFilter(CadenceFilter())
+
+
 def _warn(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr)
 
@@ -126,6 +150,7 @@ class Checkpointer:
 
     def __init__(self, directory: str | Path, keep: int = 2):
         self.directory = Path(directory).resolve()
+        quiet_cadence_warnings()
         options = ocp.CheckpointManagerOptions(max_to_keep=keep, create=True)
         self._manager = ocp.CheckpointManager(self.directory, options=options)
 

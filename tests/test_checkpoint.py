@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -208,3 +209,37 @@ def test_resume_after_a_checkpoint_overwritten_in_place(smoke_runs, tmp_path):
     assert (run / "checkpoints" / f"{steps[-1]}.corrupt").is_dir()
     # the chunk after steps[0] was trained again and saved as steps[-1]
     assert sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit()) == steps
+
+
+def test_orbax_cadence_advice_is_filtered_and_real_errors_still_show(tmp_path, monkeypatch, caplog):
+    """orbax's 'Waiting for previous save ... checkpointing less frequently' never reaches a handler;
+    without the filter it would (threshold lowered so every save triggers it); other records pass."""
+    from absl import logging as absl_logging
+    from orbax.checkpoint import checkpoint_manager
+
+    monkeypatch.setattr(checkpoint_manager, "_WAIT_FOR_PREV_SAVE_WARNING_THRESHOLD_SECS", -1.0)
+    caplog.set_level(logging.INFO)
+    small = {"w": jnp.arange(8, dtype=jnp.float32)}
+
+    def cadence_records():
+        return [r for r in caplog.records if "Waiting for previous save" in r.getMessage()]
+
+    c = ckpt.Checkpointer(tmp_path / "ck", keep=2)
+    for step in (1, 2, 3):
+        c.save(step, small, {"step": step})
+    assert not cadence_records()
+    absl_logger = logging.getLogger("absl")
+    filters = [f for f in absl_logger.filters if isinstance(f, ckpt.CadenceFilter)]
+    assert len(filters) == 1  # installed once, however many checkpointers
+    for f in filters:
+        monkeypatch.setattr(absl_logger, "filters", [g for g in absl_logger.filters if g is not f])
+    c.save(4, small, {"step": 4})
+    assert cadence_records(), "the lowered threshold should make orbax give its advice"
+    c.close()
+    caplog.clear()
+    ckpt.quiet_cadence_warnings()
+    absl_logging.warning("Waiting for previous save to complete took %f seconds. If this number is high, "
+                         "consider checkpointing less frequently.", 1.3)
+    absl_logging.error("checkpoint write failed: No space left on device")
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages == ["checkpoint write failed: No space left on device"]
