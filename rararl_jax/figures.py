@@ -9,12 +9,13 @@ curve rows of :mod:`rararl_jax.report` and the metrics rows of
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import FuncFormatter
+from matplotlib.ticker import FuncFormatter, SymmetricalLogLocator
 
 from rararl_jax.report import (
     CONDITION_LABELS,
@@ -54,6 +55,28 @@ def _plot_band(ax, steps, mean, band, *, label, color, linestyle="-"):
     ax.fill_between(steps, mean - band, mean + band, color=color, alpha=0.18, lw=0)
 
 
+SYMLOG_LINTHRESH = 1.0
+"""Catastrophe-reward axes are linear in [-1, 1] and logarithmic beyond, so that an early
+-1000 per episode (a driver grinding along the wall) and a late -1 are both readable."""
+
+
+def symlog_axis(ax) -> None:
+    """Put ``ax``'s y axis on the symlog scale of catastrophe rewards, after its data are drawn.
+
+    The axis reaches from just below the lowest value drawn (and at least -1) to just above 0,
+    with ticks at 0, -1, -10, -100, ..., so that even a short curve has labelled ticks.
+    """
+    ax.set_yscale("symlog", linthresh=SYMLOG_LINTHRESH)
+    lo, hi = ax.dataLim.y0, ax.dataLim.y1
+    if ax.has_data() and np.isfinite(lo) and np.isfinite(hi):
+        decade = 10.0 ** math.floor(math.log10(max(-lo, SYMLOG_LINTHRESH)))
+        top = max(1.3 * hi, 0.05 * SYMLOG_LINTHRESH)
+        ax.set_ylim(1.3 * min(lo, -decade), top)
+    ax.yaxis.set_major_locator(SymmetricalLogLocator(linthresh=SYMLOG_LINTHRESH, base=10))
+    ax.yaxis.set_minor_locator(SymmetricalLogLocator(linthresh=SYMLOG_LINTHRESH, base=10, subs=range(2, 10)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos=None: f"{v:g}"))
+
+
 def _draw_xi(ax, xi: int | None, label: bool) -> None:
     if xi is not None:
         ax.axvline(xi, color="blue", lw=1.4, label="ξ (perturbations start)" if label else None)
@@ -70,8 +93,9 @@ def plot_learning_curves(
     """Learning curves under one test condition, like the paper's Figs. 3-5.
 
     Three subplots (total progress, pure progress, catastrophe reward per
-    episode) over training steps; one line per config (seed mean) with a band
-    of +-1 std across seeds, or the episode std where a step has one seed.
+    episode, the last on a symlog axis: :func:`symlog_axis`) over training
+    steps; one line per config (seed mean) with a band of +-1 std across
+    seeds, or the episode std where a step has one seed.
     A blue vertical line marks ``xi``, the step perturbations start in training.
     The PNG is 1400 x 420 px.
 
@@ -88,6 +112,12 @@ def plot_learning_curves(
     Raises:
       ValueError: if no row has this condition.
     """
+    return _save(learning_curves_figure(rows, condition, xi=xi, title=title), path)
+
+
+def learning_curves_figure(rows: Iterable[Mapping[str, Any]], condition: str, *, xi: int | None,
+                           title: str | None = None) -> Figure:
+    """The figure of :func:`plot_learning_curves` (its arguments), not yet saved."""
     rows = [r for r in rows if r["condition"] == condition]
     if not rows:
         raise ValueError(f"no rows with condition {condition!r}")
@@ -103,7 +133,9 @@ def plot_learning_curves(
             color = CONFIG_COLORS.get(cfg, f"C{k % 10}")
             _plot_band(ax, steps, mean, band, label=cfg, color=color)
         _draw_xi(ax, xi, label=(j == 0))
-        ax.set_title(METRIC_LABELS[metric], fontsize=11)
+        if metric == "catastrophe":
+            symlog_axis(ax)
+        ax.set_title(METRIC_LABELS[metric] + (" (symlog)" if metric == "catastrophe" else ""), fontsize=11)
         ax.set_xlabel("training steps")
         ax.xaxis.set_major_formatter(FuncFormatter(_fmt_steps))
         ax.grid(alpha=0.3)
@@ -116,7 +148,7 @@ def plot_learning_curves(
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
     fig.suptitle(title or f"Testing under: {CONDITION_LABELS.get(condition, condition)}", fontsize=12)
     fig.subplots_adjust(left=0.05, right=0.99, top=0.86, bottom=0.21, wspace=0.22)
-    return _save(fig, path)
+    return fig
 
 
 def plot_all_curves(
@@ -330,48 +362,90 @@ def save_filmstrip(frames: Any, path: str | os.PathLike, num_panels: int = 8, sc
 _TRAINING_PANELS = (
     ("episode_return", "training return per episode (eq. 1)"),
     ("total_progress", "total progress per episode (eq. 2)"),
-    ("catastrophe", "catastrophe reward per episode"),
+    ("catastrophe", "catastrophe reward per episode (symlog)"),
     ("protagonist_loss", "protagonist TD loss"),
 )
+_ADVERSARY_LOSS_PANEL = ("adversary_loss", "adversary TD loss")
+TURN_SHARE = "turn_share"
+"""Pseudo-metric of training.png: the perturber's share of the env steps of each chunk."""
 
 
-def plot_training_curves(
-    metrics_rows: Iterable[Mapping[str, Any]], path: str | os.PathLike, *, xi: int | None = None
-) -> str:
-    """The learning curve of one training run, from its ``metrics.jsonl`` rows.
+def _learns_adversary(rows: Sequence[Mapping[str, Any]]) -> bool:
+    return any(is_finite(r.get("adversary_loss")) or (r.get("adversary_updates") or 0) > 0 for r in rows)
 
-    Four subplots over env steps (training-time episode return, total
-    progress, catastrophe reward per episode and the protagonist's TD loss),
-    one line per seed with the seed mean in black, and a blue line at ``xi``.
+
+def _perturber(rows: Sequence[Mapping[str, Any]]) -> str | None:
+    """``"adversary"`` or ``"random"``: who took the perturbation turns in these rows (None: nobody)."""
+    for name in ("adversary", "random"):
+        if any((r.get(f"{name}_steps") or 0) > 0 for r in rows):
+            return name
+    return None
+
+
+def turn_shares(rows: Sequence[Mapping[str, Any]], actor: str) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, share): ``actor``'s share of each chunk's env steps, from one seed's cumulative counters.
 
     Args:
-      metrics_rows: rows of a run's metrics.jsonl (keys ``seed``,
-        ``step`` and the panel metrics).
-      path: output PNG.
-      xi: step perturbations start, or None.
+      rows: one seed's metrics rows (``step`` and ``{actor}_steps``, both cumulative env steps).
+      actor: ``"adversary"``, ``"random"`` or ``"protagonist"``.
 
     Returns:
-      The path written.
+      Chunk end steps [C] and the share of that chunk's env steps that ``actor`` took [C]
+      (after xi about n / (m + n), 1/11 with the paper's Xi).
     """
+    pts = sorted((r["step"], r.get(f"{actor}_steps") or 0) for r in rows)
+    steps = np.array([p[0] for p in pts], float)
+    taken = np.array([p[1] for p in pts], float)
+    d_steps = np.diff(steps, prepend=0.0)
+    return steps, np.where(d_steps > 0, np.diff(taken, prepend=0.0) / np.where(d_steps > 0, d_steps, 1), np.nan)
+
+
+def training_figure(metrics_rows: Iterable[Mapping[str, Any]], *, xi: int | None = None,
+                    adversary: bool | None = None, perturber: str | None = None,
+                    expected_share: float | None = None) -> Figure:
+    """The figure of :func:`plot_training_curves` (its arguments), not yet saved."""
     rows = list(metrics_rows)
     seeds = sorted({r["seed"] for r in rows})
-    fig = Figure(figsize=(14, 3.6))
-    axes = fig.subplots(1, len(_TRAINING_PANELS))
-    for ax, (key, label) in zip(axes, _TRAINING_PANELS):
+    adversary = _learns_adversary(rows) if adversary is None else adversary
+    perturber = _perturber(rows) if perturber is None else perturber
+    panels = list(_TRAINING_PANELS)
+    if adversary:
+        panels.append(_ADVERSARY_LOSS_PANEL)
+    if perturber is not None:
+        who = "adversary" if perturber == "adversary" else "random perturbation"
+        panels.append((TURN_SHARE, f"{who}'s share of turns"))
+    ncols = min(len(panels), 4 if len(panels) <= 4 else 3)
+    nrows = math.ceil(len(panels) / ncols)
+    fig = Figure(figsize=(14, 3.6 * nrows))
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).reshape(-1)
+    for ax in axes[len(panels):]:
+        ax.set_axis_off()
+    for ax, (key, label) in zip(axes, panels):
         per_seed = []
         for k, seed in enumerate(seeds):
-            pts = sorted((r["step"], r.get(key)) for r in rows if r["seed"] == seed)
-            steps = np.array([p[0] for p in pts], float)
-            vals = np.array([np.nan if p[1] is None else p[1] for p in pts], float)
+            mine = [r for r in rows if r["seed"] == seed]
+            if key == TURN_SHARE:
+                steps, vals = turn_shares(mine, perturber)
+            else:
+                pts = sorted((r["step"], r.get(key)) for r in mine)
+                steps = np.array([p[0] for p in pts], float)
+                vals = np.array([np.nan if p[1] is None else p[1] for p in pts], float)
             per_seed.append((steps, vals))
             ax.plot(steps, vals, color=f"C{k % 10}", lw=1.0, alpha=0.55 if len(seeds) > 1 else 1.0,
-                    label=f"seed {seed}" if len(seeds) <= 8 else None)
+                    label=f"seed {seed}" if len(seeds) <= 8 else None,
+                    marker="o" if len(steps) <= 12 else None, ms=3)
         if len(seeds) > 1 and per_seed and all(len(s[0]) == len(per_seed[0][0]) for s in per_seed):
             stacked = np.stack([v for _, v in per_seed])
             finite = np.isfinite(stacked)
             mean = np.where(finite.any(0), np.where(finite, stacked, 0).sum(0)
                             / np.maximum(finite.sum(0), 1), np.nan)
             ax.plot(per_seed[0][0], mean, color="black", lw=2.0, label="mean")
+        if key == "catastrophe":
+            symlog_axis(ax)
+        if key == TURN_SHARE:
+            ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos=None: f"{v:.0%}"))
+            if expected_share is not None:
+                ax.axhline(expected_share, color="gray", ls="--", lw=1.0, label="n / (m + n)")
         _draw_xi(ax, xi, label=False)
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("env steps")
@@ -380,13 +454,47 @@ def plot_training_curves(
     axes[0].legend(fontsize=8, frameon=False)
     name = rows[0].get("config", "") if rows else ""
     fig.suptitle(f"training: {name}", fontsize=11)
-    fig.subplots_adjust(left=0.05, right=0.99, top=0.84, bottom=0.17, wspace=0.25)
-    return _save(fig, path)
+    fig.subplots_adjust(left=0.05, right=0.99, top=1 - 0.16 / nrows, bottom=0.17 / nrows, wspace=0.25,
+                        hspace=0.45)
+    return fig
+
+
+def plot_training_curves(
+    metrics_rows: Iterable[Mapping[str, Any]], path: str | os.PathLike, *, xi: int | None = None,
+    adversary: bool | None = None, perturber: str | None = None, expected_share: float | None = None,
+) -> str:
+    """The learning curve of one training run, from its ``metrics.jsonl`` rows.
+
+    Subplots over env steps: training-time episode return, total progress,
+    catastrophe reward per episode (symlog: :func:`symlog_axis`) and the
+    protagonist's TD loss; with a learned adversary also its TD loss, and with
+    perturbation turns the perturber's share of each chunk's steps
+    (:func:`turn_shares`). One line per seed with the seed mean in black, and a
+    blue line at ``xi``.
+
+    Args:
+      metrics_rows: rows of a run's metrics.jsonl (keys ``seed``,
+        ``step`` and the panel metrics).
+      path: output PNG.
+      xi: step perturbations start, or None.
+      adversary: whether to draw the adversary's TD loss (None: where the rows have one).
+      perturber: ``"adversary"`` or ``"random"``, whose turn share to draw (None: whoever
+        took turns in the rows; no panel if nobody did).
+      expected_share: the schedule's n / (m + n), drawn as a dashed line on the share panel.
+
+    Returns:
+      The path written.
+    """
+    return _save(training_figure(metrics_rows, xi=xi, adversary=adversary, perturber=perturber,
+                                 expected_share=expected_share), path)
 
 
 def plot_run(run_dir: str | os.PathLike) -> str:
     """Draw a run directory's ``training.png`` from its metrics (:func:`plot_training_curves`)."""
     run = RunDir(run_dir)
     config = run.config()
-    return plot_training_curves(run.read_metrics(), run.training_png,
-                                xi=config.schedule.xi if config.perturbs else None)
+    sched = config.schedule
+    perturber = sched.perturbation if config.perturbs else None
+    return plot_training_curves(run.read_metrics(), run.training_png, xi=sched.xi if config.perturbs else None,
+                                adversary=config.learns_adversary, perturber=perturber,
+                                expected_share=sched.n / (sched.m + sched.n) if perturber else None)

@@ -231,3 +231,66 @@ def test_table1_with_the_fixed_references():
     # The reference is shown, never bold: the best learned config is.
     assert "| *scripted driver* | 5.00 ± 0.00 | 5.00 ± 0.00 | 5.00 ± 0.00 | 5.00 ± 0.00 |" in md
     assert "| bsdqn | -0.90 ± 0.20 | **-1.10 ± 0.20** | **-2.50 ± 0.20** | **-3.50 ± 0.20** |" in md
+
+
+def _axis(fig, title_start):
+    (ax,) = [a for a in fig.axes if a.get_title().startswith(title_start)]
+    return ax
+
+
+def test_catastrophe_axes_are_symlog_with_decade_ticks_down_to_the_worst_value():
+    rows = make_rows()
+    for r in rows:  # early wall grinding (-1000s) and a late, nearly clean driver (about -1)
+        r["catastrophe"] = -1200.0 if r["step"] < 2000 else -1.0
+    fig = figures.learning_curves_figure(rows, "none", xi=1500)
+    ax = _axis(fig, "Catastrophe reward")
+    assert ax.get_yscale() == "symlog" and ax.yaxis.get_transform().linthresh == figures.SYMLOG_LINTHRESH
+    lo, hi = ax.get_ylim()
+    assert lo < -1200 and -0.1 < hi < 1
+    ticks = [t for t in ax.get_yticks() if lo <= t <= hi]
+    assert {0.0, -1.0, -10.0, -100.0, -1000.0} <= set(ticks)
+    assert [_axis(fig, m).get_yscale() for m in ("Total progress", "Pure progress")] == ["linear", "linear"]
+
+
+def _metric_rows(seeds=(0, 1), xi=4000, chunk=1000, n_chunks=8, adversary=True):
+    rows = []
+    for seed in seeds:
+        for c in range(1, n_chunks + 1):
+            step = c * chunk
+            after = max(0, step - xi)
+            rows.append({"config": "bsdqnadv", "seed": seed, "step": step, "episode_return": 10.0 * c,
+                         "total_progress": 20.0 * c, "catastrophe": -1000.0 / c, "protagonist_loss": 1.0 / c,
+                         "adversary_loss": (3.0 + seed) if after else None,
+                         "adversary_updates": after // 40 if adversary else 0,
+                         "adversary_steps": (after // 11) if adversary else 0,
+                         "random_steps": 0 if adversary else after // 11})
+    return rows
+
+
+def test_training_figure_adds_the_adversarys_loss_and_turn_share_after_xi():
+    rows = _metric_rows()
+    fig = figures.training_figure(rows, xi=4000, expected_share=1 / 11)
+    assert _axis(fig, "catastrophe reward").get_yscale() == "symlog"
+    loss = _axis(fig, "adversary TD loss")
+    seed1 = next(line for line in loss.get_lines() if line.get_label() == "seed 1")
+    np.testing.assert_allclose(seed1.get_ydata()[4:], 4.0)  # the rows' values after xi
+    assert np.isnan(seed1.get_ydata()[:4]).all()
+    share = _axis(fig, "adversary's share of turns")
+    seed0 = next(line for line in share.get_lines() if line.get_label() == "seed 0")
+    np.testing.assert_array_equal(seed0.get_xdata(), np.arange(1, 9) * 1000.0)
+    expected = np.diff([max(0, s - 4000) // 11 for s in range(0, 9000, 1000)]) / 1000.0
+    np.testing.assert_allclose(seed0.get_ydata(), expected)
+    assert any(line.get_label() == "n / (m + n)" and line.get_ydata()[0] == pytest.approx(1 / 11)
+               for line in share.get_lines())
+    steps, shares = figures.turn_shares([r for r in rows if r["seed"] == 0], "adversary")
+    np.testing.assert_allclose(shares, expected)
+
+
+def test_training_figure_without_an_adversary_keeps_four_panels():
+    rows = [{k: v for k, v in r.items() if not k.startswith("adversary")} for r in _metric_rows(adversary=False)]
+    no_turns = [{**r, "random_steps": 0} for r in rows]
+    fig = figures.training_figure(no_turns)
+    assert [a.get_title() for a in fig.axes if a.axison] == [label for _, label in figures._TRAINING_PANELS]
+    fig = figures.training_figure(rows, xi=4000)  # random perturbation: its share, no adversary loss
+    titles = [a.get_title() for a in fig.axes if a.axison]
+    assert "random perturbation's share of turns" in titles and "adversary TD loss" not in titles
