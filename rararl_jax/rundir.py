@@ -6,6 +6,7 @@ A training run writes one folder::
     RUN/run.json           seeds, devices and other run-level facts
     RUN/hparams.json       each seed's sweepable values (lambda, bootstrap rate) per learning agent
     RUN/metrics.jsonl      one row per chunk and seed
+    RUN/tensorboard/seed_S TensorBoard event files of the same rows, per seed (:mod:`rararl_jax.tblog`)
     RUN/checkpoints/STEP   full resumable states (orbax; the latest ``train.keep_checkpoints``)
     RUN/snapshots/STEP     policy-only parameters of the learning agents, every ``train.snapshot_every``
     RUN/training.png       the learning curve, written at the end
@@ -72,6 +73,7 @@ class RunDir:
         self.info_file = self.path / "run.json"
         self.hparams_file = self.path / "hparams.json"
         self.metrics_file = self.path / "metrics.jsonl"
+        self.tensorboard = self.path / "tensorboard"
         self.checkpoints = self.path / "checkpoints"
         self.snapshots = self.path / "snapshots"
         self.training_png = self.path / "training.png"
