@@ -21,17 +21,23 @@ from typing import Any, Callable, Sequence
 import jax
 import numpy as np
 
-from rararl_jax import build, schedule, sweep
-from rararl_jax._xla import enable_compilation_cache
+from rararl_jax import build, schedule, sweep, tblog
+from rararl_jax._xla import (
+    CacheWatch,
+    default_cache_dir,
+    enable_compilation_cache,
+    program_cached,
+    program_fingerprint,
+    remember_program,
+)
 from rararl_jax.config import Config, ConfigError, override, parse_override, validate
 from rararl_jax.rundir import RunDir, RunError, final_step
 from rararl_jax.train import AGENT_NAMES, TrainState, make_train, summarize_chunk
 
 
-def _count_files(path: Path | None) -> int:
-    if path is None or not path.exists():
-        return 0
-    return sum(1 for _ in path.rglob("*") if _.is_file())
+def _print(line: str) -> None:
+    """The default ``log``: print and flush (a piped stdout would hold the start-up line back)."""
+    print(line, flush=True)
 
 
 def _fmt_time(seconds: float) -> str:
@@ -263,15 +269,59 @@ def _in_thread(fn: Callable[[], Any]) -> Any:
     return box["value"]
 
 
+def chunk_fingerprint(config: Config, num_seeds: int) -> str:
+    """What the seed-vmapped ``train_chunk`` of ``config`` is compiled from (:func:`program_fingerprint`).
+
+    The seed and ``train.total_steps`` are left out: the seeds' keys are data, and the
+    chunk does not depend on how many chunks run.
+    """
+    fields = dataclasses.asdict(config)
+    fields["seed"], fields["train"]["total_steps"] = None, None
+    return program_fingerprint("train_chunk", fields, int(num_seeds), len(jax.devices()))
+
+
+def _seeds_text(config: Config, num_seeds: int) -> str:
+    first, last = config.seed, config.seed + num_seeds - 1
+    return f"1 seed ({first})" if num_seeds == 1 else f"{num_seeds} seeds ({first}-{last})"
+
+
+def startup_line(config: Config, run_path: Path, num_seeds: int, *, resume: bool, cache: Path | None,
+                 cached: bool) -> str:
+    """The line :func:`run` prints before anything compiles: what trains where, and what the compile will be.
+
+    Args:
+      config: the run's config (extended, for a resume that extends it).
+      run_path: the run directory.
+      num_seeds: vmapped seeds.
+      resume: whether the run continues from its last checkpoint.
+      cache: JAX's persistent cache folder (None: there is none).
+      cached: whether ``train_chunk`` is expected to load from ``cache`` (:func:`program_cached`).
+    """
+    per_chunk = config.chunk_iters * config.env.num_envs
+    steps = f"{final_step(config):,} env steps ({config.num_chunks} chunks of {per_chunk:,})"
+    xi = f" | perturbations from step {config.schedule.xi:,}" if config.perturbs else ""
+    devices = jax.devices()
+    where = f"{'resuming' if resume else 'run directory'} {run_path}"
+    if cache is None:
+        compiling = f"a fresh compile (no persistent cache: {default_cache_dir()} cannot be created)"
+    elif cached:
+        compiling = f"loading it from the persistent cache in {cache}"
+    else:
+        compiling = f"a fresh compile, a minute or more on a small CPU; cached afterwards in {cache}"
+    return (f"[{config.name}] scale {config.scale} | {_seeds_text(config, num_seeds)} | {config.env.num_envs} envs | "
+            f"{steps}{xi} | {len(devices)} {devices[0].platform} device(s) | {where} | "
+            f"compiling train_chunk: {compiling} ...")
+
+
 def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, sharded: bool,
-             log: Callable[[str], None]) -> tuple[Any, float]:
+             cache: Path | None, fingerprint: str, log: Callable[[str], None]) -> tuple[Any, float]:
     """Compile the seed-vmapped chunk (from JAX's persistent cache when it is there); the time taken."""
-    cache = enable_compilation_cache()
-    files_before = _count_files(cache)
     t0 = time.perf_counter()
-    compiled = _in_thread(lambda: chunk_v.lower(state).compile())
+    with CacheWatch(cache, "jit_train_chunk") as watch:  # the program's name: jit of train.py's train_chunk
+        compiled = _in_thread(lambda: chunk_v.lower(state).compile())
     compile_s = time.perf_counter() - t0
-    cached = cache is not None and _count_files(cache) == files_before
+    cached = watch.loaded
+    remember_program(cache, fingerprint, watch.added, loaded=watch.loaded)
     log(f"[{config.name}] compiled train_chunk in {compile_s:.1f}s "
         f"({'from the persistent cache' if cached else 'fresh compile, now cached'}"
         f"{': ' + str(cache) if cache else ''}); {num_seeds} seed(s) on "
@@ -324,7 +374,7 @@ def run(
     num_seeds: int | None = None,
     resume: bool = False,
     total_steps: int | None = None,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = _print,
     max_chunks: int | None = None,
     hparams: Any = None,
 ) -> RunResult:
@@ -342,7 +392,8 @@ def run(
       total_steps: with ``resume``, extend the run to this many env steps
         (more than its saved ``train.total_steps``); config.yaml is updated
         once its checkpoint has been restored.
-      log: where progress lines go.
+      log: where the start-up line (:func:`startup_line`, before anything compiles) and the
+        progress lines go (default: printed and flushed).
       max_chunks: stop after this many chunks in this call (for tests and
         notebooks; the run can be resumed later).
       hparams: optional ``{name: AgentHParams}`` with leaves of leading axis
@@ -353,6 +404,11 @@ def run(
     """
     run_dir = RunDir(out_dir)
     config, num_seeds = _open(config, run_dir, resume, num_seeds, total_steps)
+    cache = enable_compilation_cache()
+    fingerprint = chunk_fingerprint(config, num_seeds)
+    if not (resume and final_step(config) in run_dir.checkpoint_steps()):  # else: complete, nothing compiles
+        log(startup_line(config, run_dir.path, num_seeds, resume=resume, cache=cache,
+                         cached=program_cached(cache, fingerprint)))
     fns = make_train(config)
     checkpointer = run_dir.checkpointer(config.train.keep_checkpoints)
     state, start_chunk, sharded = _start(config, run_dir, fns, num_seeds, resume, hparams, checkpointer, log)
@@ -368,15 +424,20 @@ def run(
         log(f"resumed {run_dir.path} at chunk {start_chunk} (step {step:,})"
             + (f"; extended to {final_step(config):,} steps" if total_steps is not None else ""))
     _, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
-    compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, log)
-    state, chunk, all_rows, interrupted = _train_chunks(config, run_dir, fns, compiled, state, start_chunk,
-                                                        num_seeds, checkpointer, max_chunks, log)
+    compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, cache, fingerprint, log)
+    # A resumed run hides the events written after its checkpoint, as metrics.jsonl drops those rows.
+    purge = start_chunk * config.chunk_iters * config.env.num_envs + 1 if resume else None
+    with tblog.EventLog(run_dir.tensorboard, purge_step=purge) as events:
+        state, chunk, all_rows, interrupted = _train_chunks(config, run_dir, fns, compiled, state, start_chunk,
+                                                            num_seeds, checkpointer, max_chunks, log, events)
     checkpointer.close()
     return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
 
 
-def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds, checkpointer, max_chunks, log):
-    """The chunk loop of :func:`run`: train, log, write metrics and checkpoints; stop on Ctrl-C.
+def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds, checkpointer, max_chunks, log,
+                  events):
+    """The chunk loop of :func:`run`: train, log, write metrics (metrics.jsonl and TensorBoard ``events``)
+    and checkpoints; stop on Ctrl-C.
 
     Returns:
       (state, chunks done in all, this call's metric rows, interrupted).
@@ -393,6 +454,7 @@ def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds,
             sps = config.chunk_iters * config.env.num_envs * num_seeds / times[-1]
             rows = _rows(config, fns.agents, chunk, host, times[-1], sps, num_seeds)
             run_dir.append_metrics(rows)
+            events.write(rows)
             all_rows.extend(rows)
             log(_progress_line(config, chunk, n_chunks, rows, eta_seconds(times, n_chunks - chunk)))
             last = chunk == n_chunks or (max_chunks is not None and chunk - start_chunk >= max_chunks)
