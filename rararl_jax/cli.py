@@ -2,6 +2,7 @@
 
 * ``python -m rararl_jax.train --config NAME [--scale S] [--seeds S] [--set k=v ...] [--out DIR] [--resume]``
 * ``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker]``
+* ``python -m rararl_jax.evaluate RUN_DIR --video OUT.{mp4,gif,png} [--step S] [--condition C] [--episode I]``
 * ``python -m rararl_jax.reproduce --scale {smoke,cpu,paper} [--seeds S]``
 * ``python -m rararl_jax.results [RESULTS_DIR] [--readme README.md]``
 
@@ -125,7 +126,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             result = run(config, out, num_seeds=1 if args.seeds is None else args.seeds, max_chunks=args.max_chunks)
         if not result.interrupted:
             figures.plot_run(result.out_dir)
-        print(f"outputs in {result.out_dir}: config.yaml, metrics.jsonl, checkpoints/, snapshots/"
+        print(f"outputs in {result.out_dir}: config.yaml, metrics.jsonl, tensorboard/, checkpoints/, snapshots/"
               + ("" if result.interrupted else ", training.png"))
         return EXIT_INTERRUPTED if result.interrupted else 0
 
@@ -133,22 +134,58 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
 
 def evaluate_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker]``."""
+    """``python -m rararl_jax.evaluate RUN_DIR [--adversary ADV_RUN_DIR | wall_seeker] [--video OUT]``."""
     from rararl_jax import evaluate as ev
+    from rararl_jax import video
 
     p = argparse.ArgumentParser(prog="python -m rararl_jax.evaluate",
-                                description="Evaluate a trained protagonist under none/random/adversarial perturbation.")
+                                description="Evaluate a trained protagonist under none/random/adversarial "
+                                            "perturbation, or (--video) film one of its evaluation episodes.")
     p.add_argument("run_dir")
     p.add_argument("--adversary", default=None,
                    help="run directory whose final adversary attacks, or a scripted adversary: "
                         + ", ".join(ev.SCRIPTED_ADVERSARIES))
     p.add_argument("--all-snapshots", action="store_true", help="evaluate every snapshot, not only the last")
     p.add_argument("--out", default=None, help="JSON output (default RUN_DIR/eval.json)")
+    v = p.add_argument_group("video", "film one fixed evaluation episode instead of evaluating: both cameras side "
+                                      "by side, whose turn it is, the speed, wall hits marked")
+    v.add_argument("--video", default=None, metavar="OUT",
+                   help="write OUT.mp4 (needs imageio-ffmpeg), OUT.gif, or OUT.png (one frame, --frame)")
+    v.add_argument("--step", type=int, default=None, help="snapshot step (default: the last)")
+    v.add_argument("--condition", default=None,
+                   help=f"one of {', '.join(video.CONDITIONS)} (default: adversarial with --adversary, else none)")
+    v.add_argument("--episode", type=int, default=0, help="index of the fixed evaluation episode (default 0)")
+    v.add_argument("--seed", type=int, default=None, help="which of the run's seeds drives (default: its first)")
+    v.add_argument("--max-steps", type=int, default=None, help="episode length (default: the config's eval.max_steps)")
+    v.add_argument("--fps", type=float, default=video.DEFAULT_FPS,
+                   help=f"frames per second (default {video.DEFAULT_FPS}, the control rate: real time)")
+    v.add_argument("--frame", type=int, default=0, help="with OUT.png: which frame (default 0)")
     args = p.parse_args(argv)
+
+    def film() -> int:
+        from rararl_jax._xla import enable_compilation_cache
+
+        video.check_output(args.video)
+        adv = ev.load_adversary(args.adversary) if args.adversary else None
+        video.check_request(args.run_dir, step=args.step, condition=args.condition, adversary=adv,
+                            episode=args.episode, seed=args.seed, max_steps=args.max_steps)
+        enable_compilation_cache()
+        res = video.make_video(args.run_dir, args.video, step=args.step, condition=args.condition, adversary=adv,
+                               episode=args.episode, seed=args.seed, max_steps=args.max_steps, fps=args.fps,
+                               frame=args.frame)
+        t = res.totals
+        what = f"frame {args.frame} of {res.frames}" if res.path.suffix.lower() == ".png" else \
+            f"{res.frames} frames at {args.fps:g} fps"
+        print(f"{res.episode.title}: {t['steps']} steps, total progress {t['total_progress']:.1f}, "
+              f"catastrophe {t['catastrophe']:.1f}, {t['wall_hits']} wall hits, {t['perturbations']} perturbations")
+        print(f"wrote {res.path} ({what}; frames sha256 {res.digest[:12]})")
+        return 0
 
     def go() -> int:
         from rararl_jax._xla import enable_compilation_cache
 
+        if args.video is not None:
+            return film()
         # Every input is checked before the evaluation compiles and runs.
         run = RunDir(args.run_dir)
         run.config()  # FileNotFoundError unless it is a run directory

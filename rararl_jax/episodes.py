@@ -52,11 +52,14 @@ class Recording(NamedTuple):
       actors: int32 [T, E], who acted.
       metrics: the env's step metrics and ``done``, each [T, E], zero after an
         episode ended.
+      states: the env's pipeline state before each step (leaves [T, E, ...]), with
+        ``states=True`` (else None): enough to render any camera afterwards (the videos).
     """
 
     frames: Array
     actors: Array
     metrics: dict
+    states: Any = None
 
 
 def _td_credit(protagonist: Actor, perturber: Actor | None):
@@ -85,6 +88,7 @@ def run_episodes(
     record: bool = False,
     frames: bool = True,
     view: str | None = None,
+    states: bool = False,
 ):
     """Run ``num_episodes`` vmapped episodes of ``max_steps`` with an optional perturber.
 
@@ -102,7 +106,8 @@ def run_episodes(
     Returns:
       :class:`EpisodeMetrics` of shape [E]; with ``record`` also a
       :class:`Recording` of every step: with ``frames``, the camera ``view``
-      (default the env's), rendered even for ``state`` observations.
+      (default the env's), rendered even for ``state`` observations; with
+      ``states``, the env states the frames are drawn from.
     """
     keys = jax.random.split(key, num_episodes + 1)
     state = jax.vmap(env.reset)(keys[1:] if starts is None else starts)
@@ -128,7 +133,7 @@ def run_episodes(
         if record:
             met = {name: v * alive for name, v in {**met, "done": step.state.done}.items()}
             images = jax.vmap(lambda ps: env.render(ps, view))(st.pipeline_state) if frames else None
-            out = Recording(images, jnp.full((num_episodes,), step.who), met)
+            out = Recording(images, jnp.full((num_episodes,), step.who), met, st.pipeline_state if states else None)
         alive = alive * (1.0 - step.state.done)
         return (step.state, alive, acc, k, v_now, step.who), out
 

@@ -276,7 +276,8 @@ class Evaluator:
                 "conditions": {c: describe(a) for c, a in self.attackers.items()},
                 "td_conditions": list(self.td_conditions)}
 
-    def _perturber(self, condition: str) -> tuple[Side | None, Any, Any]:
+    def perturber(self, condition: str) -> tuple[Side | None, Any, Any]:
+        """``(side, params, lambda)`` of ``condition``'s perturber (all None for ``none``)."""
         attacker = self.attackers[condition]
         if attacker is None:
             return None, None, None
@@ -285,7 +286,7 @@ class Evaluator:
         return Side.learner(attacker.config, "adversary"), attacker.params, np.float32(attacker.risk_lambda)
 
     def _run(self, protagonist: Side, condition: str, prot_params: Any, prot_lambda: Any) -> list[dict]:
-        pert, adv_params, adv_lambda = self._perturber(condition)
+        pert, adv_params, adv_lambda = self.perturber(condition)
         fn = _program(self.env, protagonist, pert, self.episodes, self.max_steps, self.perturb_every,
                       condition in self.td_conditions)
         return _per_seed(fn(prot_params, prot_lambda, adv_params, adv_lambda, self.starts,

@@ -56,7 +56,8 @@ def test_pyproject_lists_every_package():
 
 def test_every_imported_third_party_module_is_declared():
     deps = " ".join(_pyproject()["project"]["dependencies"]).lower()
-    for module, dist in (("scipy", "scipy>="), ("yaml", "pyyaml>="), ("orbax", "orbax-checkpoint>=")):
+    for module, dist in (("scipy", "scipy>="), ("yaml", "pyyaml>="), ("orbax", "orbax-checkpoint>="),
+                         ("tensorboardX", "tensorboardx>="), ("imageio", "imageio>=")):
         uses = any(f"import {module}" in p.read_text() or f"from {module}" in p.read_text()
                    for p in (ROOT / "rararl_jax").rglob("*.py"))
         assert not uses or dist in deps, f"{module} is imported but {dist!r} is not in dependencies"
