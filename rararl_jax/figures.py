@@ -420,6 +420,7 @@ def training_figure(metrics_rows: Iterable[Mapping[str, Any]], *, xi: int | None
     axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).reshape(-1)
     for ax in axes[len(panels):]:
         ax.set_axis_off()
+    last = max((r["step"] for r in rows), default=0)
     for ax, (key, label) in zip(axes, panels):
         per_seed = []
         for k, seed in enumerate(seeds):
@@ -447,6 +448,8 @@ def training_figure(metrics_rows: Iterable[Mapping[str, Any]], *, xi: int | None
             if expected_share is not None:
                 ax.axhline(expected_share, color="gray", ls="--", lw=1.0, label="n / (m + n)")
         _draw_xi(ax, xi, label=False)
+        if last > 0:
+            ax.set_xlim(0, 1.02 * last)  # every panel on one step axis (the adversary's losses start at xi)
         ax.set_title(label, fontsize=10)
         ax.set_xlabel("env steps")
         ax.xaxis.set_major_formatter(FuncFormatter(_fmt_steps))
