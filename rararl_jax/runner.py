@@ -307,7 +307,7 @@ def startup_line(config: Config, run_path: Path, num_seeds: int, *, resume: bool
     elif cached:
         compiling = f"loading it from the persistent cache in {cache}"
     else:
-        compiling = f"a fresh compile, a minute or more on a small CPU; cached afterwards in {cache}"
+        compiling = f"a fresh compile, which can take minutes; cached afterwards in {cache}"
     return (f"[{config.name}] scale {config.scale} | {_seeds_text(config, num_seeds)} | {config.env.num_envs} envs | "
             f"{steps}{xi} | {len(devices)} {devices[0].platform} device(s) | {where} | "
             f"compiling train_chunk: {compiling} ...")

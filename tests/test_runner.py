@@ -57,7 +57,7 @@ def test_fingerprints_leave_out_the_seed_and_length_and_nothing_else():
 
 
 @pytest.mark.parametrize("cache, cached, says", [
-    ("xla", False, "compiling train_chunk: a fresh compile, a minute or more on a small CPU; cached afterwards in"),
+    ("xla", False, "compiling train_chunk: a fresh compile, which can take minutes; cached afterwards in"),
     ("xla", True, "compiling train_chunk: loading it from the persistent cache in"),
     (None, False, "compiling train_chunk: a fresh compile (no persistent cache:"),
 ])
