@@ -4,12 +4,11 @@ The host loop (:mod:`rararl_jax.runner`) hands every chunk's metrics rows to an
 :class:`EventLog` as well as to ``metrics.jsonl``. Each seed gets its own event
 folder, ``RUN/tensorboard/seed_S/`` (a TensorBoard "run", so seeds and run
 directories overlay in one chart), written by tensorboardX; the x axis is the
-env step (``step``). Tags group by agent and kind (:func:`tag`)::
+env step (``step``). Tags group by agent and kind (:func:`tag`):
 
-    protagonist/{loss, q, epsilon, steps, updates}    adversary/{loss, q, epsilon, steps, updates}
-    random/steps                                      episode/{return, total_progress, pure_progress,
-    env/{step_reward, damage}                                  catastrophe, length, count}
-    speed/{steps_per_s, wall_seconds}                 train/iterations
+* ``protagonist/{loss, q, epsilon, steps, updates}``, ``adversary/{...}`` (the same), ``random/steps``;
+* ``episode/{return, total_progress, pure_progress, catastrophe, length, count}``;
+* ``env/{step_reward, damage}``, ``speed/{steps_per_s, wall_seconds}``, ``train/iterations``.
 
 ``tensorboard --logdir runs/`` shows the runs below ``runs/`` while they train
 (the writer flushes after every chunk). metrics.jsonl stays the source of
