@@ -114,7 +114,7 @@ def learner_spec(config: Config, actor_id: int) -> AgentSpec:
         name=name, actor_id=actor_id,
         risk_sign=ensemble.RISK_SEEKING if actor_id == schedule.ADVERSARY else ensemble.RISK_AVERSE,
         config=agent, network=build_network(agent, config.env.obs_type),
-        optimizer=dqn.make_optimizer(agent.learning_rate, agent.adam_eps),
+        optimizer=dqn.make_optimizer(agent.learning_rate, agent.adam_eps, agent.max_grad_norm),
         epsilon=epsilon,
     )
 

@@ -78,6 +78,9 @@ class AgentConfig:
     """Adam learning rate."""
     adam_eps: float = 1e-8
     """Adam's epsilon (a stabiliser: a larger one damps the steps of parameters whose gradients are small)."""
+    max_grad_norm: float = 0.0
+    """Clip each update's gradient to this global norm before Adam (a stabiliser, not part of the
+    paper's algorithm); 0 = off."""
     mask_rate: float = 1.0
     """Poisson rate of the bootstrap mask (1.0 = true bootstrap; the paper's literal q is 0.03)."""
     heads_per_update: int = 5
@@ -233,6 +236,8 @@ SCALE_KEYS = frozenset(
         "adversary.layer_norm",
         "protagonist.adam_eps",
         "adversary.adam_eps",
+        "protagonist.max_grad_norm",
+        "adversary.max_grad_norm",
         "schedule.xi",
         "train.total_steps",
         "train.replay_capacity",

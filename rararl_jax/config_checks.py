@@ -93,6 +93,8 @@ def _check_agents(config) -> None:
         for key in ("learning_rate", "mask_rate", "adam_eps"):
             if getattr(a, key) <= 0:
                 raise ConfigError(f"config key '{agent}.{key}' must be > 0; got {getattr(a, key)}")
+        if a.max_grad_norm < 0:
+            raise ConfigError(f"config key '{agent}.max_grad_norm' must be >= 0 (0 = off); got {a.max_grad_norm}")
         if a.risk_lambda < 0:
             raise ConfigError(f"config key '{agent}.risk_lambda' must be >= 0; got {a.risk_lambda}")
 

@@ -158,3 +158,27 @@ def test_training_only_the_drawn_heads_is_the_full_masked_update(tf):
     a, _ = tf(lambda s_: update(s_, batch, mask, NET.apply, opt))(st)
     b, _ = tf(lambda s_: update(s_, batch, counts, NET.apply, opt, heads))(st)
     chex.assert_trees_all_close(a.params, b.params, rtol=1e-5, atol=1e-7)
+
+
+
+def _adam_updates(opt, grads, params):
+    state, out = opt.init(params), []
+    for g in grads:
+        u, state = opt.update(g, state, params)
+        out.append(u["w"])
+    return out
+
+
+def test_max_grad_norm_clips_the_gradient_before_adam():
+    """Clipped Adam on g is plain Adam on g scaled down to the bound; a bound above every norm
+    changes nothing. (Adam's first step ignores the scale, so it takes two steps to tell.)"""
+    import optax
+
+    params = {"w": jnp.zeros(3)}
+    grads = [{"w": jnp.array([3.0, 4.0, 0.0])}, {"w": jnp.array([0.0, 0.3, 0.4])}]  # norms 5, 0.5
+    scaled = [jax.tree.map(lambda x, g=g: x * min(1.0, 1.0 / float(optax.global_norm(g))), g) for g in grads]
+    clipped = _adam_updates(make_optimizer(1e-2, max_grad_norm=1.0), grads, params)
+    np.testing.assert_allclose(clipped, _adam_updates(make_optimizer(1e-2), scaled, params), rtol=1e-6)
+    plain = _adam_updates(make_optimizer(1e-2), grads, params)
+    assert not np.allclose(clipped[1], plain[1])  # the bound did bite
+    np.testing.assert_allclose(_adam_updates(make_optimizer(1e-2, max_grad_norm=10.0), grads, params), plain, rtol=1e-6)

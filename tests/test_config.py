@@ -103,6 +103,7 @@ def test_set_overrides_and_types():
         (("bsdqn", "cpu", ("train.frame_capacity=100",)), "'train.frame_capacity' \\(100\\) is too small"),
         (("bsdqn", "cpu", ("train.frame_capacity=-1",)), "'train.frame_capacity' must be >= 0"),
         (("bsdqn", "cpu", ("protagonist.adam_eps=0",)), "'protagonist.adam_eps' must be > 0"),
+        (("bsdqn", "cpu", ("adversary.max_grad_norm=-1",)), "'adversary.max_grad_norm' must be >= 0"),
         (("bsdqn", "cpu", ("protagonist.layer_norm=yes please",)), "'protagonist.layer_norm' must be true/false"),
     ],
 )

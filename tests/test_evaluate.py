@@ -46,8 +46,8 @@ def test_wall_seeker_as_adversary_is_worse_than_random():
     driver = ev.scripted_actor(scripted_driver, env)
     rand, seek = (ev.evaluate_actors(env, driver, pert, num_episodes=64, max_steps=1000)
                   for pert in (ev.random_actor(), ev.scripted_actor(wall_seeker, env)))
-    # one perturbation after every 10 protagonist steps
-    assert abs(rand["perturbations"] - 1000 / 11) <= 1
+    # one perturbation after every 10 protagonist steps (a car stuck at the wall ends its episode early)
+    assert 900 < rand["length"] <= 1000 and abs(rand["perturbations"] - rand["length"] / 11) <= 1
     assert seek["catastrophe"] < rand["catastrophe"] - 0.25, (seek["catastrophe"], rand["catastrophe"])
     assert seek["crashed"] > rand["crashed"], (seek["crashed"], rand["crashed"])  # a share of episodes
 
@@ -177,7 +177,9 @@ def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
     from rararl_jax.rundir import RunDir
     from rararl_jax.runner import run
 
-    cfg = load_config("bsdqnrandriskaverse", "smoke")
+    # 8 episodes, not the smoke scale's 2: on those two, a car that brakes and stands still
+    # ends both episodes alike whatever the lambda, and the test could not tell the lambdas apart
+    cfg = load_config("bsdqnrandriskaverse", "smoke", ["eval.episodes=8"])
     base = build.default_hparams(cfg)
     lams = (0.0, 1000.0)
     hp = sweep.stack_hparams([{**base, "protagonist": base["protagonist"].replace(risk_lambda=lam)} for lam in lams])

@@ -32,7 +32,8 @@ def test_the_video_is_the_evaluations_episode_the_same_every_time(attacked):
         assert req.condition == "adversarial" and req.step == RunDir(run_dir).snapshot_list()[-1][0]
         episodes.append(video.record_episode(req))
     frames = [video.compose(e) for e in episodes]
-    assert frames[1].shape == (60, video.HEADER + 336, 672, 3) and frames[1].dtype == np.uint8
+    n = len(episodes[1].speed)  # up to the smoke scale's 60 steps: a car stuck at the wall ends it sooner
+    assert 11 < n <= 60 and frames[1].shape == (n, video.HEADER + 336, 672, 3) and frames[1].dtype == np.uint8
     assert video.frames_digest(frames[1]) == video.frames_digest(frames[2])  # the same frames, byte for byte
     assert video.frames_digest(frames[0]) != video.frames_digest(frames[1])  # another start
     # The episodes are the evaluation's: their sums average to what the evaluator reports.
@@ -46,15 +47,15 @@ def test_the_video_is_the_evaluations_episode_the_same_every_time(attacked):
     # Whose turn: the adversary's after every 10 protagonist actions, on the frame of that step.
     ep, labels = episodes[1], video.frame_labels(episodes[1])
     turns = [t for t, lab in enumerate(labels) if lab["perturber"]]
-    assert turns == [t for t in range(60) if t % 11 == 10]
+    assert turns == [t for t in range(n) if t % 11 == 10]
     assert (ep.actors[turns] == schedule.ADVERSARY).all()
     badge = frames[1][:, 30, 8]  # the turn badge: orange on the perturber's frames, green on the others
-    assert all(tuple(badge[t]) == (video._ORANGE if t in turns else video._GREEN) for t in range(60))
+    assert all(tuple(badge[t]) == (video._ORANGE if t in turns else video._GREEN) for t in range(n))
     # A wall hit at step t marks frame t + 1 (the state it left) with a red frame and counts it.
     hits = np.flatnonzero(ep.metrics["damage"][:-1] > 0) + 1
     marked = [t for t, lab in enumerate(labels) if lab["hit"]]
     assert marked == hits.tolist()
-    red = [t for t in range(60) if tuple(frames[1][t, video.HEADER + 2, 100]) == video._RED]
+    red = [t for t in range(n) if tuple(frames[1][t, video.HEADER + 2, 100]) == video._RED]
     assert red == marked
     assert labels[-1]["hits"] == int((ep.metrics["damage"][:-1] > 0).sum())
     np.testing.assert_allclose([lab["speed"] for lab in labels], ep.speed)
@@ -73,7 +74,7 @@ def test_the_cli_writes_gif_mp4_and_one_png_frame(attacked, tmp_path, capsys):
     assert gif.shape == want.shape
     assert iio.immeta(tmp_path / "a.gif")["duration"] == 100  # ms: 10 fps, the control rate
     out = capsys.readouterr().out
-    assert f"frames sha256 {video.frames_digest(want)[:12]}" in out and "60 frames at 10 fps" in out
+    assert f"frames sha256 {video.frames_digest(want)[:12]}" in out and f"{len(want)} frames at 10 fps" in out
     assert evaluate_main([*common, "--video", str(tmp_path / "f.png"), "--frame", "21"]) == 0
     np.testing.assert_array_equal(iio.imread(tmp_path / "f.png"), want[21])  # lossless: exactly frame 21
     if importlib.util.find_spec("imageio_ffmpeg") is None:

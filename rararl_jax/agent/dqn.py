@@ -50,8 +50,11 @@ class AgentState:
     num_updates: jax.Array
 
 
-def make_optimizer(lr: float | jax.Array = 1e-4, eps: float = 1e-8) -> optax.GradientTransformation:
-    """Adam (paper: lr 1e-4) with an injectable learning rate.
+def make_optimizer(
+    lr: float | jax.Array = 1e-4, eps: float = 1e-8, max_grad_norm: float = 0.0
+) -> optax.GradientTransformation:
+    """Adam (paper: lr 1e-4) with an injectable learning rate, optionally after clipping the
+    gradient's global norm (off by default: not part of the paper's algorithm).
 
     The learning rate lives in ``opt_state.hyperparams["learning_rate"]``, so
     it can be a traced/vmapped pytree leaf (e.g. set per seed in a sweep).
@@ -59,11 +62,15 @@ def make_optimizer(lr: float | jax.Array = 1e-4, eps: float = 1e-8) -> optax.Gra
     Args:
       lr: learning rate.
       eps: Adam epsilon.
+      max_grad_norm: clip the gradient to this global norm before Adam; 0 = no clipping.
 
     Returns:
       An ``optax.GradientTransformation``.
     """
-    return optax.inject_hyperparams(optax.adam)(learning_rate=lr, eps=eps)
+    adam = optax.inject_hyperparams(optax.adam)(learning_rate=lr, eps=eps)
+    if max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
+    return adam
 
 
 def init_agent(
