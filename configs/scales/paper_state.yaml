@@ -1,22 +1,24 @@
 # The paper's schedule and step counts (Sec. V-B) with state observations, sized so that
-# `reproduce` runs 6 configs x 5 seeds on a 2-core CPU in under two hours
+# `reproduce` runs 6 configs x 5 seeds on a 2-core CPU in about two hours
 # (docs/performance.md). Sizes only; the algorithm is the paper's. The MLP torso is sized
-# for the 12-float state, not for pixels.
+# for the 28-float state, not for pixels.
 env:
   obs_type: state
   num_envs: 16
   max_steps: 1000
-protagonist:
-  mlp_features: [64]    # [128] + 128 learns better (83% of the limit driver's progress
-  hidden: 64            # against 63%, docs/learning_paper_state.md) but trains ~2x slower:
-adversary:              # 6 configs x 5 seeds would take ~2 h instead of ~1 h (docs/performance.md)
-  mlp_features: [64]
-  hidden: 64
+protagonist:                # the torso that keeps a learned driver off the walls at these step counts
+  mlp_features: [128, 128]  # (docs/learning_paper_state.md: [64] + 64 and [128, 128] + 256 were
+  hidden: 128               # measured beside it); ~2x slower than [64] + 64 (docs/performance.md)
+  layer_norm: true          # LayerNorm before each ReLU: halves the unperturbed catastrophe reward
+adversary:
+  mlp_features: [128, 128]
+  hidden: 128
+  layer_norm: true
 schedule:
   xi: 550000
 train:
   total_steps: 1500000
-  replay_capacity: 100000     # per learning agent (frames: derived, ~55 MB per seed)
+  replay_capacity: 100000     # per learning agent (frames: derived, ~132 MB per seed)
   learning_starts: 10000
   target_period: 1000
   eps_begin: 10000
