@@ -107,21 +107,28 @@ class _Tee(io.TextIOBase):
             s.flush()
 
 
+def _training_seconds(run_path: Path) -> float:
+    """Wall seconds the run's chunks took (metrics.jsonl, one seed's rows), however many invocations trained it."""
+    import json
+
+    rows = [json.loads(line) for line in (run_path / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    first = min(r["seed"] for r in rows)
+    return sum(r["wall_seconds"] for r in rows if r["seed"] == first)
+
+
 def _run(args) -> list[dict]:
     header()
     enable_compilation_cache()
     out = Path(args.out)
-    t0 = time.perf_counter()
     log = lambda line: print(line, flush=True)  # noqa: E731
     if not reproduce.train_all(args.scale, args.seeds, out, args.overrides, configs=("bsdqn",), log=log):
         raise SystemExit("interrupted: run the same command again to resume")
-    train_s = time.perf_counter() - t0
+    train_s = _training_seconds(out / "runs" / "bsdqn")
     attackers = {"wall_seeker": "wall_seeker"}
     if not args.no_advscripted:
         if not reproduce.train_all(args.scale, 1, out, args.overrides, configs=("advscripted",), log=log):
             raise SystemExit("interrupted: run the same command again to resume")
         attackers["advscripted"] = ev.final_adversary(out / "runs" / "advscripted")
-    all_train_s = time.perf_counter() - t0
     run_dir = RunDir(out / "runs" / "bsdqn")
     config = run_dir.config()
     t1 = time.perf_counter()
@@ -141,7 +148,9 @@ def _run(args) -> list[dict]:
         f"`python benchmarks/learned_premise.py{_argv()}`, {time.strftime('%Y-%m-%d %H:%M %Z')}, load avg "
         f"{load_avg()}: `bsdqn` at `{config.scale}` ({net}, {config.train.total_steps:,} env steps, "
         f"xi {config.schedule.xi:,}), {args.seeds} seeds vmapped; training {train_s:.0f} s"
-        + (f" (and `advscripted`, 1 seed: {all_train_s - train_s:.0f} s)" if not args.no_advscripted else "")
+        + (f" (and `advscripted`, 1 seed: {_training_seconds(out / 'runs' / 'advscripted'):.0f} s)"
+           if not args.no_advscripted else "")
+        + " (the runs' own chunk times, summed over resumes and earlier invocations)"
         + f", evaluation {eval_s:.0f} s. Each row: the seeds' means over their last {lp.LAST} snapshots on the "
         f"{episodes} fixed evaluation episodes of {config.eval.max_steps} steps, with 95% bootstrap intervals "
         "over seeds; the scripted limit driver on the same episodes beside them.",

@@ -28,8 +28,32 @@ from rararl_jax.env import render as render_lib
 from rararl_jax.env import track as track_lib
 
 
-def trajectories(path: str = "docs/img/premise_trajectories.png", seed: int = 3, steps: int = 1000) -> str:
-    """Top-down paths of the limit driver alone and under the wall seeker, same start and grip."""
+FIGURE_SEEDS = 32
+
+
+def _paths(env, driver, seeker, key, steps):
+    """Per run (alone, wall seeker): the path xy, the offset and the wall-hit flags, up to the episode's end."""
+    runs = {}
+    # run_episodes resets its episodes from split(key)[1:]: the same start, for the path's first point.
+    s0 = float(env.reset(jax.random.split(key, 2)[1]).pipeline_state.car.s)
+    for name, pert in (("alone", None), ("wall seeker 1 in 11", seeker)):
+        fn = _recorders.setdefault(name, jit(lambda k, pert=pert: evaluate.run_episodes(
+            env, driver, pert, k, num_episodes=1, max_steps=steps, record=True, frames=False)[1].metrics))
+        m = {k: np.asarray(v)[:, 0] for k, v in jax.device_get(fn(key)).items()}
+        n = int(np.argmax(m["done"] > 0)) + 1 if (m["done"] > 0).any() else steps  # a stuck car ends it early
+        m = {k: v[:n] for k, v in m.items()}
+        s = s0 + np.cumsum(m["distance"])
+        xy = np.asarray(jax.vmap(lambda a, b: track_lib.point_at(env.track, a, b)[0])(s, m["offset"]))
+        runs[name] = (xy, m["offset"], m["damage"] > 0)
+    return runs
+
+
+_recorders: dict = {}
+
+
+def trajectories(path: str = "docs/img/premise_trajectories.png", steps: int = 1000) -> str:
+    """Top-down paths of the limit driver alone and under the wall seeker, same start and grip: the first
+    of seeds 0..FIGURE_SEEDS-1 where the wall seeker causes a wall hit and the driver alone has none."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -37,17 +61,19 @@ def trajectories(path: str = "docs/img/premise_trajectories.png", seed: int = 3,
 
     env = make_env("michigan", obs_type="state", max_steps=steps)
     driver = evaluate.scripted_actor(scripted.scripted_driver, env)
-    runs = {}
-    key = jax.random.key(seed)
-    # run_episodes resets its episodes from split(key)[1:]: the same start, for the path's first point.
-    s0 = float(env.reset(jax.random.split(key, 2)[1]).pipeline_state.car.s)
-    for name, pert in (("alone", None), ("wall seeker 1 in 11", evaluate.scripted_actor(scripted.wall_seeker, env))):
-        fn = jit(lambda k, pert=pert: evaluate.run_episodes(env, driver, pert, k, num_episodes=1, max_steps=steps,
-                                                            record=True, frames=False)[1].metrics)
-        m = {k: np.asarray(v)[:, 0] for k, v in jax.device_get(fn(key)).items()}
-        s = s0 + np.cumsum(m["distance"])
-        xy = np.asarray(jax.vmap(lambda a, b: track_lib.point_at(env.track, a, b)[0])(s, m["offset"]))
-        runs[name] = (xy, m["offset"], m["damage"] > 0)
+    seeker = evaluate.scripted_actor(scripted.wall_seeker, env)
+    _recorders.clear()
+    chosen, matches = None, 0
+    for seed in range(FIGURE_SEEDS):
+        runs = _paths(env, driver, seeker, jax.random.key(seed), steps)
+        if not runs["alone"][2].any() and runs["wall seeker 1 in 11"][2].any():
+            matches += 1
+            chosen = (seed, runs) if chosen is None else chosen
+    if chosen is None:
+        raise SystemExit(f"no seed of 0-{FIGURE_SEEDS - 1} where the wall seeker hits the wall and the driver alone does not")
+    seed, runs = chosen
+    print(f"figure: seed {seed}, the first of seeds 0-{FIGURE_SEEDS - 1} where the wall seeker causes a wall hit "
+          f"and the driver alone has none (true for {matches} of {FIGURE_SEEDS})")
     pts = np.asarray(env.track.points)
     normal = np.stack([-np.sin(np.asarray(env.track.angle)), np.cos(np.asarray(env.track.angle))], -1)
     wall = float(env.track.wall_offset)
@@ -61,13 +87,13 @@ def trajectories(path: str = "docs/img/premise_trajectories.png", seed: int = 3,
     ax.set_aspect("equal")
     ax.set_xticks([]), ax.set_yticks([])
     ax.legend(loc="center", fontsize=10)
-    ax.set_title(f"michigan, the limit driver (pace {scripted.LIMIT_PACE:g}), {steps} steps from the same start "
-                 "with the same grip")
+    ax.set_title(f"michigan, the limit driver (pace {scripted.LIMIT_PACE:g}), up to {steps} steps from the same "
+                 f"start with the same grip (seed {seed})")
     ax = axes[1]
     limit = wall - float(env.params.car_half_width)
-    t = np.arange(steps) * float(env.params.dt)
     for (name, (_, offset, hits)), colour in zip(runs.items(), ("tab:blue", "tab:red")):
-        ax.plot(t, offset, color=colour, lw=0.9, label=name)
+        t = np.arange(len(offset)) * float(env.params.dt)
+        ax.plot(t, offset, color=colour, lw=0.9, label=name + (f" (out after {len(offset)} steps)" if len(offset) < steps else ""))
         ax.scatter(t[hits], offset[hits], color=colour, marker="x", s=40, zorder=3)
     for sgn in (-1, 1):
         ax.axhline(sgn * limit, color="0.3", lw=0.8)

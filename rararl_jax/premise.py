@@ -214,15 +214,17 @@ def checks(results: Sequence[dict]) -> list[dict]:
     riders = [_find(results, pace=p, perturber="none", reflex="none") for p in RIDER_PACES]
     best = max(r["reward"] for r in riders)
     cautious = trade[0]["reward"]
-    old = [_find(results, pace=p, perturber="none", reflex="none", wall="old")["reward"] for p in RIDER_PACES]
-    old_limit = _find(results, pace=limit, perturber="none", reflex="none", wall="old")["reward"]
+    old_rule = ""  # the old wall's rows are shown beside the check, not part of it (a table may leave them out)
+    if any(r["wall"] == "old" for r in results):
+        old = [_find(results, pace=p, perturber="none", reflex="none", wall="old")["reward"] for p in RIDER_PACES]
+        old_limit = _find(results, pace=limit, perturber="none", reflex="none", wall="old")["reward"]
+        old_rule = "; under the old wall " + ", ".join(f"{v:.0f}" for v in old) + f" against {old_limit:.0f}"
     out.append({"name": f"the wall rider (pace {RIDER_PACES[0]:g}-{RIDER_PACES[-1]:g}) earns >= {100 * RIDER_COST:.0f}% "
                         f"less reward than the limit driver, and less than pace {PACES[0]:g}",
                 "holds": best <= (1 - RIDER_COST) * alone["reward"] and best < cautious,
                 "detail": "reward " + ", ".join(f"{r['reward']:.0f}" for r in riders)
                           + f" (best {100 * best / alone['reward']:.0f}% of the limit driver's {alone['reward']:.0f}; "
-                          f"pace {PACES[0]:g}: {cautious:.0f}); under the old wall "
-                          + ", ".join(f"{v:.0f}" for v in old) + f" against {old_limit:.0f}"})
+                          f"pace {PACES[0]:g}: {cautious:.0f})" + old_rule})
     return out
 
 

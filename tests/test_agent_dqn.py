@@ -172,11 +172,9 @@ def _adam_updates(opt, grads, params):
 def test_max_grad_norm_clips_the_gradient_before_adam():
     """Clipped Adam on g is plain Adam on g scaled down to the bound; a bound above every norm
     changes nothing. (Adam's first step ignores the scale, so it takes two steps to tell.)"""
-    import optax
-
     params = {"w": jnp.zeros(3)}
     grads = [{"w": jnp.array([3.0, 4.0, 0.0])}, {"w": jnp.array([0.0, 0.3, 0.4])}]  # norms 5, 0.5
-    scaled = [jax.tree.map(lambda x, g=g: x * min(1.0, 1.0 / float(optax.global_norm(g))), g) for g in grads]
+    scaled = [jax.tree.map(lambda x, g=g: x * min(1.0, 1.0 / float(jnp.linalg.norm(g["w"]))), g) for g in grads]
     clipped = _adam_updates(make_optimizer(1e-2, max_grad_norm=1.0), grads, params)
     np.testing.assert_allclose(clipped, _adam_updates(make_optimizer(1e-2), scaled, params), rtol=1e-6)
     plain = _adam_updates(make_optimizer(1e-2), grads, params)

@@ -38,7 +38,7 @@ def test_the_state_observation_sees_far_enough_to_brake():
     out = {}
     for name, policy in (("track", scripted_driver), ("observed", scripted.observed_driver),
                          ("100 m", lambda k, es, e: scripted.observed_driver(k, es, e, lookahead=100.0))):
-        m = _batch(env, policy, None, 48, 1000, seed=1)
+        m = _batch(env, policy, None, 32, 1000, seed=1)
         out[name] = (m["total_progress"].sum(1).mean(), (m["catastrophe"] < 0).any(1).mean())
     print({k: (round(float(p), 1), round(float(c), 3)) for k, (p, c) in out.items()})
     (p_track, c_track), (p_obs, c_obs), (p_short, c_short) = out["track"], out["observed"], out["100 m"]

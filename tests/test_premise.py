@@ -11,7 +11,8 @@ from rararl_jax import premise
 
 @pytest.fixture(scope="module")
 def results():
-    return premise.measure(episodes=256)
+    # the old wall's rows are not checked, only shown (benchmarks/premise.py has them)
+    return premise.measure([r for r in premise.rows() if r.wall == "new"], episodes=256)
 
 
 def test_premise_rows_cover_paces_perturbers_and_reflexes():
@@ -46,11 +47,13 @@ def test_checks_detect_a_missing_trade_off(results):
 
 
 def test_checks_detect_a_wall_that_is_a_guide_rail(results):
-    """The wall-rider check can fail: under the old wall the riders keep most of the limit driver's reward."""
+    """The wall-rider check can fail: under the old wall the riders kept 91-96% of the limit driver's
+    reward (benchmarks/premise.py, 512 episodes); riders at 95% of it fail the check."""
     old = [dict(r) for r in results]
-    by_pace = {r["pace"]: r for r in results if r["wall"] == "old" and r["perturber"] == "none"}
+    limit = next(r for r in results if r["pace"] == premise.PACES[-1] and r["perturber"] == "none"
+                 and r["reflex"] == "none" and r["wall"] == "new")
     for r in old:
         if r["wall"] == "new" and r["pace"] in premise.RIDER_PACES:
-            r["reward"] = by_pace[r["pace"]]["reward"]
+            r["reward"] = 0.95 * limit["reward"]
     verdict = premise.checks(old)[-1]
     assert verdict["name"].startswith("the wall rider") and not verdict["holds"]
