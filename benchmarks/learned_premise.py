@@ -10,7 +10,8 @@ episodes, and prints the table (seed means over the last 3 snapshots with 95% in
 and a verdict per gate. Writes the markdown summary ``--doc`` (default docs/learned_premise.md), its
 figure, and a copy of what it printed in benchmarks/results/.
 
-    python benchmarks/learned_premise.py                         # ~45 min on 2 cores
+    python benchmarks/learned_premise.py                         # ~25 min on 2 cores
+    python benchmarks/learned_premise.py --seeds 6 --cpu-devices 2   # 6 seeds sharded over 2 CPU devices
     python benchmarks/learned_premise.py --seeds 3 --set protagonist.hidden=64   # a variant
     python benchmarks/learned_premise.py --scale smoke --seeds 2 --out /tmp/lp --doc /tmp/lp.md  # seconds
 """
@@ -80,7 +81,13 @@ def main() -> int:
     p.add_argument("--doc", default="docs/learned_premise.md")
     p.add_argument("--no-advscripted", action="store_true", help="skip the advscripted row (and its training)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="shard the seeds over N CPU devices (--seeds a multiple of N; see rararl_jax.sweep.use_cpu_devices)")
     args = p.parse_args()
+    if args.cpu_devices is not None:
+        from rararl_jax import sweep
+
+        sweep.use_cpu_devices(args.cpu_devices)
     printed = io.StringIO()
     with contextlib.redirect_stdout(_Tee(sys.stdout, printed)):
         verdicts = _run(args)

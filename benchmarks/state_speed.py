@@ -28,6 +28,7 @@ Steps/s are env steps summed over envs and seeds.
     python benchmarks/state_speed.py                         # phases, ~3 min on 2 cores
     python benchmarks/state_speed.py --project               # and the projection, ~10 min
     python benchmarks/state_speed.py --quick                 # smoke version (< 1 min)
+    python benchmarks/state_speed.py --project-only --seeds 6 --cpu-devices 2   # seeds sharded over 2 devices
 """
 
 from __future__ import annotations
@@ -175,7 +176,8 @@ def project(scale: str, seeds: int, steps: int, repeats: int, extra: list[str]) 
             cfg = load_config(name, scale, over)
             fns = train.make_train(cfg)
             init_v, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
-            state = init_v(sweep.seed_keys(cfg.seed, seeds))
+            sharding = sweep.seed_sharding(seeds)  # over --cpu-devices, as the trainer shards (None on one)
+            state = sweep.shard(init_v(sweep.shard(sweep.seed_keys(cfg.seed, seeds), sharding)), sharding)
             t0 = time.perf_counter()
             fn = chunk_v.lower(state).compile()
             c_s = time.perf_counter() - t0
@@ -184,7 +186,8 @@ def project(scale: str, seeds: int, steps: int, repeats: int, extra: list[str]) 
             programs[(name, phase)] = (lambda st, fn=fn: fn(st)[0], jax.block_until_ready(state))
             meta[(name, phase)] = (cfg.chunk_iters * cfg.env.num_envs * seeds, c_s, fns.agents)
     times = _round_robin(programs, repeats)
-    print(f"\n== projection: train_chunk of each config at scale {scale}, {seeds} seeds vmapped, blocks of "
+    print(f"\n== projection: train_chunk of each config at scale {scale}, {seeds} seeds vmapped"
+          f"{f', sharded over {len(jax.devices())} devices' if sweep.seed_sharding(seeds) else ''}, blocks of "
           f"{steps} env steps per seed, best / median of {repeats}; load avg {load_avg()}")
     print("| config | phase | learning | env steps/s summed (best) | (median) | compile s |")
     print("|---|---|---|---:|---:|---:|")
@@ -226,16 +229,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--project-steps", type=int, default=16_000, help="env steps per seed per timed block")
     ap.add_argument("--quick", action="store_true", help="smoke scale, tiny blocks (checks the script)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra config overrides")
+    ap.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                    help="split the CPU into N devices; the projection shards the seeds over them as the trainer does")
+    ap.add_argument("--project-only", action="store_true", help="skip the phases, measure the projection only")
     args = ap.parse_args(argv)
     argv = sys.argv[1:] if argv is None else argv
     if args.quick:
         args.scale, args.seeds, args.iters, args.repeats, args.project_steps = "smoke", 2, 8, 2, 160
+    if args.cpu_devices is not None:
+        sweep.use_cpu_devices(args.cpu_devices)  # before the header asks JAX anything
     header(argv)
     over = list(args.set) + ["schedule.xi=0"]  # phases: every learner acts and learns
     if not args.quick:
         over += ["train.learning_starts=2000", "train.chunk_steps=2048"]
-    phases(load_config(args.config, args.scale, over), args.seeds, args.iters, args.repeats)
-    if args.project:
+    if not args.project_only:
+        phases(load_config(args.config, args.scale, over), args.seeds, args.iters, args.repeats)
+    if args.project or args.project_only:
         project(args.scale, args.seeds, args.project_steps, args.repeats, list(args.set))
     footer()
     return 0

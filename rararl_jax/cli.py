@@ -88,11 +88,31 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set train.total_steps=50000 (repeatable)")
     p.add_argument("--out", default=None, help="run directory (default runs/CONFIG-SCALE)")
+    p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="split the CPU into N JAX devices and shard the seeds over them (seeds a multiple "
+                        "of N; 2 on a 2-core machine trains ~1.9x faster; default: JAX's, 1)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its last checkpoint; only --set train.total_steps=N "
                         "(more than the run's) may change, to extend it")
     p.add_argument("--max-chunks", type=int, default=None, help=argparse.SUPPRESS)
     return p
+
+
+def _cpu_devices(count: int | None, seeds: int | None) -> None:
+    """``--cpu-devices``: before anything starts JAX's backend; a clear error for a count that cannot shard."""
+    if count is None:
+        return
+    if count < 1:
+        raise ConfigError(f"--cpu-devices must be >= 1; got {count}")
+    if count > 1 and seeds is not None and seeds % count:
+        raise ConfigError(f"--cpu-devices {count} shards the seeds: --seeds must be a multiple of {count} "
+                          f"(got {seeds})")
+    from rararl_jax import sweep
+
+    try:
+        sweep.use_cpu_devices(count)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:
@@ -108,6 +128,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     def go() -> int:
         from rararl_jax import figures
         from rararl_jax.runner import resume_changes, run
+
+        _cpu_devices(args.cpu_devices, args.seeds)
 
         if args.resume:
             if args.out is None:
@@ -212,10 +234,15 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--stress-every", type=int, default=None, metavar="K",
                    help="also evaluate with one perturbation after every K protagonist actions")
+    p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
+                   help="split the CPU into N JAX devices and shard each config's seeds over them "
+                        "(--seeds a multiple of N; default: JAX's, 1)")
     args = p.parse_args(argv)
 
     def go() -> int:
         from rararl_jax.reproduce import reproduce
+
+        _cpu_devices(args.cpu_devices, args.seeds)
 
         if args.scale not in SCALE_NAMES:
             raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")

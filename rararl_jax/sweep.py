@@ -29,6 +29,27 @@ def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(num_seeds, dtype=np.uint32))
 
 
+def use_cpu_devices(count: int) -> None:
+    """Split the host CPU into ``count`` JAX devices (``jax_num_cpu_devices``), so that seeds can be
+    sharded over them (:func:`seed_sharding`): on a 2-core machine two devices train 6 seeds ~1.9x
+    faster than one (docs/performance.md), since XLA:CPU runs one device's small ops on about one core.
+
+    Must be called before JAX starts its backend (before the first ``jax.devices()`` or computation);
+    the trainer's CLIs do it first thing (``--cpu-devices``).
+
+    Raises:
+      ValueError: ``count`` < 1, or the backend is already running with another device count.
+    """
+    if count < 1:
+        raise ValueError(f"--cpu-devices must be >= 1; got {count}")
+    try:
+        jax.config.update("jax_num_cpu_devices", int(count))
+    except RuntimeError as err:  # the backend already started
+        if len(jax.devices("cpu")) != count:
+            raise ValueError(f"cannot use {count} CPU devices: JAX's backend already started with "
+                             f"{len(jax.devices('cpu'))} ({err})") from None
+
+
 def seed_sharding(num_seeds: int, devices: list | None = None) -> NamedSharding | None:
     """A sharding that splits the leading (seed) axis over ``devices``, or None.
 

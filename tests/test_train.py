@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,7 +16,7 @@ import pytest
 
 from rararl_jax import checkpoint as ckpt
 from rararl_jax.cli import train_main
-from rararl_jax.config import CONFIG_NAMES, load_config, load_saved_config
+from rararl_jax.config import CONFIG_NAMES, ConfigError, load_config, load_saved_config
 from rararl_jax.rundir import read_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,10 +99,9 @@ def test_seeds_differ_and_sharding_over_two_devices_matches(tmp_path):
     for i in range(4):
         for j in range(i + 1, 4):
             assert not np.allclose(kernel[i], kernel[j])
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-    proc = subprocess.run(
-        [sys.executable, "-m", "rararl_jax.train", *args, "--out", str(tmp_path / "two")],
-        cwd=ROOT, capture_output=True, text=True, timeout=600, env=env,
+    proc = subprocess.run(  # --cpu-devices 2: the CPU split into two JAX devices, the seeds sharded
+        [sys.executable, "-m", "rararl_jax.train", *args, "--cpu-devices", "2", "--out", str(tmp_path / "two")],
+        cwd=ROOT, capture_output=True, text=True, timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     info = json.loads((tmp_path / "two" / "run.json").read_text())
@@ -157,6 +157,17 @@ def test_bad_input_gives_one_error_line(args, message):
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], proc.stderr
+
+
+@pytest.mark.parametrize("count, seeds, message", [
+    (0, None, "--cpu-devices must be >= 1; got 0"),
+    (2, 3, "--cpu-devices 2 shards the seeds: --seeds must be a multiple of 2 (got 3)"),
+])
+def test_cpu_devices_that_cannot_shard_are_one_error_before_jax_starts(count, seeds, message):
+    from rararl_jax.cli import _cpu_devices
+
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        _cpu_devices(count, seeds)
 
 
 def _config_only_run(folder: Path, name: str, overrides=()) -> Path:
