@@ -6,7 +6,7 @@ every chunk updates, chunks of ``--chunk-steps`` env steps per seed, the best of
 chunks after a warm-up chunk. Steps/s are env steps summed over envs and seeds.
 
     python benchmarks/cpu_devices_speed.py                   # bsdqn, paper_state, 6 seeds, 1 and 2 devices
-    python benchmarks/cpu_devices_speed.py --devices 1 3 --seeds 6 --config bsdqnadvriskaverse
+    python benchmarks/cpu_devices_speed.py --config bsdqnadvriskaverse --set schedule.xi=0  # both agents learn
 """
 
 from __future__ import annotations
@@ -26,11 +26,12 @@ _CHILD = """
 import json, sys, time
 from rararl_jax import sweep
 ndev, seeds, config, scale, steps, repeats = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], int(sys.argv[5]), int(sys.argv[6])
+extra = sys.argv[7:]
 sweep.use_cpu_devices(ndev)
 import jax
 from rararl_jax import train
 from rararl_jax.config import load_config
-cfg = load_config(config, scale, [f"train.chunk_steps={steps}", "train.learning_starts=1000"])
+cfg = load_config(config, scale, [f"train.chunk_steps={steps}", "train.learning_starts=1000", *extra])
 fns = train.make_train(cfg)
 init_v, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
 sh = sweep.seed_sharding(seeds)
@@ -52,17 +53,20 @@ def main() -> int:
     p.add_argument("--devices", type=int, nargs="+", default=[1, 2])
     p.add_argument("--chunk-steps", type=int, default=16_000)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra config overrides (e.g. schedule.xi=0: a learned adversary learns from the start)")
     args = p.parse_args()
     header()
     rows = []
     for n in args.devices:
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-c", _CHILD, str(n), str(args.seeds), args.config, args.scale,
-                              str(args.chunk_steps), str(args.repeats)], capture_output=True, text=True, check=True)
+                              str(args.chunk_steps), str(args.repeats), *args.overrides], capture_output=True, text=True, check=True)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(f"  {n} device(s): {rows[-1]['steps_per_s']:,.0f} env steps/s ({time.perf_counter() - t0:.0f} s)", flush=True)
     base = rows[0]["steps_per_s"]
-    print(f"\n`{args.config}` at `{args.scale}`, {args.seeds} seeds, chunks of {args.chunk_steps:,} env steps per seed, "
+    extra = f" with {', '.join(args.overrides)}" if args.overrides else ""
+    print(f"\n`{args.config}` at `{args.scale}`{extra}, {args.seeds} seeds, chunks of {args.chunk_steps:,} env steps per seed, "
           f"best of {args.repeats}\n")
     print("| CPU devices | seeds sharded | env steps/s summed | against the first row |")
     print("|---:|---|---:|---:|")
