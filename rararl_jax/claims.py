@@ -70,9 +70,12 @@ def _compare(values: Mapping[str, Mapping[str, Mapping[int, float]]], comp: Comp
     if not a or not b:
         return None
     diff = stats.paired_difference(a, b, level)
+    shared = sorted(set(a) & set(b))
+    v = verdict(diff, min_seeds)
     return {"better": better, "better_condition": cond_b, "worse": worse, "worse_condition": cond_w,
             "a": float(np.mean(list(a.values()))), "b": float(np.mean(list(b.values()))),
-            "diff": diff, "verdict": verdict(diff, min_seeds)}
+            "diff": diff, "verdict": v,
+            "seeds_needed": stats.seeds_needed([a[k] - b[k] for k in shared], level) if v == INCONCLUSIVE else None}
 
 
 def _fmt(c: Mapping[str, Any]) -> str:
@@ -82,12 +85,21 @@ def _fmt(c: Mapping[str, Any]) -> str:
                 "no shared seeds")
     rng = f" [{d.lo:+.2f}, {d.hi:+.2f}]" if d.n >= 2 else " (one seed, no interval)"
     return (f"{c['better']} ({c['better_condition']}) {c['a']:.2f} vs {c['worse']} ({c['worse_condition']}) "
-            f"{c['b']:.2f}: difference {d.mean:+.2f}{rng}, {c['verdict']}")
+            f"{c['b']:.2f}: difference {d.mean:+.2f}{rng}, {c['verdict']}"
+            + (_power(c["seeds_needed"]) if c["verdict"] == INCONCLUSIVE and d.n >= 2 else ""))
+
+
+def _power(needed: int | None) -> str:
+    """The power estimate of an inconclusive difference, as evidence text."""
+    if needed is None:
+        return f" (more than {stats.MAX_SEEDS_NEEDED} seeds would be needed to decide it)"
+    return f" (about {needed} seeds would decide it at this effect and spread)"
 
 
 def _pooled(values, comparisons: Sequence[Comparison], level: float,
-            min_seeds: int) -> tuple[stats.Interval | None, list, list]:
-    """(interval of the per-seed mean difference over the available comparisons, their results, missing)."""
+            min_seeds: int) -> tuple[stats.Interval | None, list, list, list]:
+    """(interval of the per-seed mean difference over the available comparisons, their results, missing,
+    the per-seed differences)."""
     done, missing = [], []
     for comp in comparisons:
         r = _compare(values, comp, level, min_seeds)
@@ -96,19 +108,19 @@ def _pooled(values, comparisons: Sequence[Comparison], level: float,
         else:
             done.append(r)
     if not done:
-        return None, done, missing
+        return None, done, missing, []
     per_side = [(values[c["better_condition"]][c["better"]], values[c["worse_condition"]][c["worse"]])
                 for c in done]
     shared = sorted(set.intersection(*(set(a) & set(b) for a, b in per_side)))
     if not shared:
-        return None, done, missing
+        return None, done, missing, []
     d = [float(np.mean([a[s] - b[s] for a, b in per_side])) for s in shared]
-    return stats.bootstrap_interval(d, level), done, missing
+    return stats.bootstrap_interval(d, level), done, missing, d
 
 
 def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, min_seeds: int, *,
            every: bool = False) -> dict[str, Any]:
-    pooled, done, missing = _pooled(values, comparisons, level, min_seeds)
+    pooled, done, missing, per_seed = _pooled(values, comparisons, level, min_seeds)
     if missing and every:
         v = INCONCLUSIVE if not any(c["verdict"] == FAILS for c in done) else FAILS
     elif every:
@@ -121,12 +133,22 @@ def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, m
         rng = f" [{pooled.lo:+.2f}, {pooled.hi:+.2f}]" if pooled.n >= 2 else " (one seed, no interval)"
         few = f" (fewer than {min_seeds} seeds: inconclusive)" if pooled.n < min_seeds else ""
         parts.append(f"mean difference over {len(done)} comparisons {pooled.mean:+.2f}{rng}, "
-                     f"{pooled.n} seeds{few}")
+                     f"{pooled.n} seeds{few}" + (_power(stats.seeds_needed(per_seed, level))
+                                                 if v == INCONCLUSIVE and pooled.n >= 2 else ""))
     parts += [_fmt(c) for c in done] or ["needed configs missing"]
     if missing:
         parts.append("missing: " + ", ".join(missing))
+    if v != INCONCLUSIVE:
+        needed = None
+    elif every:  # every comparison must hold: the one that needs the most seeds decides
+        open_ = [c for c in done if c["verdict"] == INCONCLUSIVE]
+        counts = [c["seeds_needed"] for c in open_]
+        needed = None if not open_ or None in counts else max(counts)
+    else:
+        needed = stats.seeds_needed(per_seed, level) if pooled is not None else None
     return {"claim": text, "verdict": v, "holds": {HOLDS: True, FAILS: False}.get(v),
-            "evidence": "; ".join(parts), "difference": None if every else pooled, "comparisons": done}
+            "evidence": "; ".join(parts), "difference": None if every else pooled, "comparisons": done,
+            "seeds_needed": needed}
 
 
 def claim_values(rows: Iterable[Mapping[str, Any]], window: int = WINDOW) -> dict[str, dict[str, dict[int, float]]]:
@@ -151,7 +173,11 @@ def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW,
       Four dicts ``{"claim", "verdict" (holds | does not hold | inconclusive),
       "holds" (True | False | None), "evidence" (the numbers), "difference"
       (the pooled Interval, or None), "comparisons" (each comparison's means,
-      difference Interval and verdict)}``.
+      difference Interval, verdict and seeds_needed), "seeds_needed" (for an
+      inconclusive claim, :func:`rararl_jax.stats.seeds_needed` of its per-seed
+      differences: the seeds its interval would need to exclude 0 at the observed
+      effect and spread; None when decided, or when no number of seeds up to
+      ``stats.MAX_SEEDS_NEEDED`` would do)}``.
     """
     values = claim_values(rows, window)
     learned = [c for c in CONFIG_ORDER if any(c in by_cfg for by_cfg in values.values())]

@@ -174,10 +174,19 @@ def _short_claim(c: Mapping[str, Any]) -> str:
     d = c.get("difference")
     if d:
         rng = f" [{d['lo']:+.2f}, {d['hi']:+.2f}]" if d["n"] >= 2 else ""
-        return f"mean difference {d['mean']:+.2f}{rng} over {d['n']} seeds"
+        return f"mean difference {d['mean']:+.2f}{rng} over {d['n']} seeds" + _power_note(c)
     comps = c.get("comparisons") or []
     held = sum(x["verdict"] == "holds" for x in comps)
-    return f"{held}/{len(comps)} comparisons hold" if comps else c.get("evidence", "")
+    return (f"{held}/{len(comps)} comparisons hold" + _power_note(c)) if comps else c.get("evidence", "")
+
+
+def _power_note(c: Mapping[str, Any]) -> str:
+    """An inconclusive claim's power estimate (results written before it existed have none)."""
+    if c.get("verdict") != "inconclusive" or "seeds_needed" not in c:
+        return ""
+    n = c["seeds_needed"]
+    return (f"; more than {stats.MAX_SEEDS_NEEDED} seeds would be needed" if n is None
+            else f"; about {n} seeds would decide it")
 
 
 def readme_section(results_dir: str | os.PathLike, link: str = "docs/results") -> str:

@@ -115,4 +115,32 @@ def paired_difference(a: Mapping[int, float], b: Mapping[int, float], level: flo
     return bootstrap_interval([a[s] - b[s] for s in shared], level)
 
 
-__all__ = ["EXACT_MAX_N", "Interval", "LEVEL", "bootstrap_interval", "bootstrap_means", "paired_difference"]
+MAX_SEEDS_NEEDED = 1000  # a power estimate beyond this is reported as "more than 1000"
+
+
+def seeds_needed(values: Sequence[float], level: float = LEVEL, max_seeds: int = MAX_SEEDS_NEEDED) -> int | None:
+    """How many seeds the interval of the mean would need to exclude 0, if the observed mean and spread held.
+
+    The smallest n >= 2 with ``t_{(1 + level) / 2, n - 1} * sd / sqrt(n) < |mean|``: Student's t
+    interval of a mean of n values with the observed mean and sample standard deviation (ddof 1) of
+    ``values`` (e.g. per-seed paired differences). A normal-theory estimate beside the bootstrap
+    intervals the verdicts use, which it matches for n of about 5 and more (docs/evaluation.md).
+
+    Returns:
+      n, or None: fewer than two values, a zero mean, or more than ``max_seeds`` needed.
+    """
+    v = np.asarray(values, np.float64)
+    if v.size < 2 or v.mean() == 0.0:
+        return None
+    mean, sd = abs(float(v.mean())), float(v.std(ddof=1))
+    if sd == 0.0:
+        return 2
+    from scipy.stats import t  # scipy is a dependency (the renderer's KD-tree); imported where used
+
+    n = np.arange(2, max_seeds + 1)
+    ok = np.flatnonzero(t.ppf((1.0 + level) / 2.0, n - 1) * sd / np.sqrt(n) < mean)
+    return int(n[ok[0]]) if ok.size else None
+
+
+__all__ = ["EXACT_MAX_N", "Interval", "LEVEL", "MAX_SEEDS_NEEDED", "bootstrap_interval", "bootstrap_means",
+           "paired_difference", "seeds_needed"]

@@ -98,6 +98,31 @@ def test_seed_noise_larger_than_the_effect_is_inconclusive():
     per = {x["worse"]: x["verdict"] for x in d["comparisons"]}
     assert per["bsdqnadv"] == INCONCLUSIVE and per["dqn"] == HOLDS
     assert d["verdict"] == INCONCLUSIVE
+    # Each inconclusive claim says how many seeds its observed effect and spread would need:
+    # here a 0.05 effect under noise of +-1 needs more than any run would have.
+    assert c["seeds_needed"] is None and "more than 1000 seeds would be needed" in c["evidence"]
+    assert all(x["seeds_needed"] is None for x in d["comparisons"] if x["verdict"] != INCONCLUSIVE)
+    assert all(f["seeds_needed"] is None for f in found if f["verdict"] != INCONCLUSIVE)
+
+
+def test_an_inconclusive_claim_says_how_many_seeds_would_decide_it():
+    from rararl_jax import stats
+
+    v = copy.deepcopy(PAPER)
+    v["bsdqnrandriskaverse"] = dict(v["bsdqnrand"])
+    v["bsdqnadvriskaverse"] = {k: x + 0.5 for k, x in v["bsdqnadv"].items()}
+    noise = {"bsdqnadvriskaverse": {0: 1.0, 1: -1.0, 2: 1.0, 3: -1.0, 4: 0.0}}
+    found = summarize_claims(make_rows(v, noise=noise))
+    c = found[2]
+    # (c)'s per-seed difference: the mean of its four comparisons, two of them 0 (the rand pairs are
+    # equal) and two 0.5 + the seed's noise (the adv pair under random and under adversarial)
+    per_seed = [0.5 * (0.5 + noise["bsdqnadvriskaverse"][s]) for s in SEEDS]
+    assert c["verdict"] == INCONCLUSIVE and c["seeds_needed"] == stats.seeds_needed(per_seed)
+    assert 5 < c["seeds_needed"] < 40 and f"about {c['seeds_needed']} seeds would decide it" in c["evidence"]
+    assert all(f["seeds_needed"] is None for f in found if f["verdict"] != INCONCLUSIVE)
+    d = found[3]  # every comparison must hold: the inconclusive one that needs the most seeds decides
+    open_ = [x["seeds_needed"] for x in d["comparisons"] if x["verdict"] == INCONCLUSIVE]
+    assert d["verdict"] == INCONCLUSIVE and d["seeds_needed"] == (None if None in open_ else max(open_))
 
 
 def test_claim_d_needs_every_comparison():

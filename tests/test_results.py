@@ -75,3 +75,17 @@ def test_results_cli(tmp_path, capsys):
     readme.write_text("# no results section\n")
     assert results_main([str(tmp_path), "--readme", str(readme)]) == 2
     assert "no '## Results' section" in capsys.readouterr().err
+
+
+def test_the_readme_line_of_an_inconclusive_claim_gives_its_power_estimate():
+    from rararl_jax import results as res
+
+    diff = {"mean": -0.93, "lo": -4.8, "hi": 3.1, "n": 5}
+    line = res._short_claim({"verdict": "inconclusive", "seeds_needed": 122, "difference": diff})
+    assert line == "mean difference -0.93 [-4.80, +3.10] over 5 seeds; about 122 seeds would decide it"
+    assert res._short_claim({"verdict": "inconclusive", "seeds_needed": None, "difference": diff}).endswith(
+        "; more than 1000 seeds would be needed")
+    # decided claims, and results written before the estimate existed, carry none
+    assert "seeds" not in res._short_claim({"verdict": "holds", "seeds_needed": None,
+                                            "difference": {**diff, "lo": 0.1}}).split("over 5 seeds")[1]
+    assert res._short_claim({"verdict": "inconclusive", "difference": diff}).endswith("over 5 seeds")

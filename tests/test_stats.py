@@ -83,3 +83,23 @@ def test_bad_input():
         stats.bootstrap_interval([])
     with pytest.raises(ValueError, match="level"):
         stats.bootstrap_interval([1.0, 2.0], 1.5)
+
+
+def test_seeds_needed_is_the_first_n_whose_t_interval_excludes_zero():
+    from scipy.stats import t
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=7)
+    x = (x - x.mean()) / x.std(ddof=1) * 2.0 + 1.0  # mean 1, sample sd 2 exactly
+    n = stats.seeds_needed(x)
+    half = lambda k: t.ppf(0.975, k - 1) * 2.0 / np.sqrt(k)  # noqa: E731
+    assert n == 18 and half(18) < 1.0 <= half(17)
+    assert stats.seeds_needed(-x) == 18  # the sign does not matter
+    assert stats.seeds_needed(x * 0.5 + 0.5) < n  # a larger effect for its spread needs fewer
+    assert stats.seeds_needed([1.0, 1.0]) == 2 and stats.seeds_needed([3.0]) is None
+    assert stats.seeds_needed([-1.0, 1.0]) is None  # no effect: no number of seeds decides it
+    assert stats.seeds_needed([1.0, -1.0, 1.002, -1.0]) is None  # beyond MAX_SEEDS_NEEDED
+    # Where it says 18 seeds, 18 values with this mean and spread give a bootstrap interval that excludes 0
+    y = rng.normal(size=18)
+    y = (y - y.mean()) / y.std(ddof=1) * 2.0 + 1.0
+    assert stats.bootstrap_interval(y).lo > 0
