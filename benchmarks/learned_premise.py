@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # _machine beside this
 from _machine import footer, header, load_avg  # noqa: E402
 
 from rararl_jax import evaluate as ev  # noqa: E402
+from rararl_jax import figures  # noqa: E402
 from rararl_jax import learned_premise as lp  # noqa: E402
 from rararl_jax import reproduce  # noqa: E402
 from rararl_jax._xla import enable_compilation_cache  # noqa: E402
@@ -59,7 +60,7 @@ def figure(rows, reference, path: Path, title: str) -> None:
     axes[0].axhline(lp.MIN_PROGRESS_SHARE * ref["total_progress"], color="0.5", ls=":", lw=0.9,
                     label=f"{100 * lp.MIN_PROGRESS_SHARE:.0f}% of it")
     axes[1].axhline(lp.MIN_CATASTROPHE, color="0.5", ls=":", lw=0.9, label=f"gate {lp.MIN_CATASTROPHE:g}")
-    axes[1].set_yscale("symlog", linthresh=1.0)
+    figures.symlog_axis(axes[1])  # the project's catastrophe axis: readable at -1000 and at -1
     for ax, name in zip(axes, ("total progress per episode", "catastrophe reward per episode (symlog)")):
         ax.set_xlabel("env steps")
         ax.set_title(name)
@@ -116,9 +117,7 @@ class _Tee(io.TextIOBase):
 
 def _training_seconds(run_path: Path) -> float:
     """Wall seconds the run's chunks took (metrics.jsonl, one seed's rows), however many invocations trained it."""
-    import json
-
-    rows = [json.loads(line) for line in (run_path / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = RunDir(run_path).read_metrics()
     first = min(r["seed"] for r in rows)
     return sum(r["wall_seconds"] for r in rows if r["seed"] == first)
 

@@ -31,24 +31,21 @@ from rararl_jax.env import track as track_lib
 FIGURE_SEEDS = 32
 
 
-def _paths(env, driver, seeker, key, steps):
-    """Per run (alone, wall seeker): the path xy, the offset and the wall-hit flags, up to the episode's end."""
+def _paths(env, recorders, key):
+    """Per run (alone, wall seeker): the path xy, the offset and the wall-hit flags, up to the episode's end.
+
+    ``recorders``: ``{name: jitted fn(key) -> the recorded step metrics}`` of :func:`trajectories`."""
     runs = {}
     # run_episodes resets its episodes from split(key)[1:]: the same start, for the path's first point.
     s0 = float(env.reset(jax.random.split(key, 2)[1]).pipeline_state.car.s)
-    for name, pert in (("alone", None), ("wall seeker 1 in 11", seeker)):
-        fn = _recorders.setdefault(name, jit(lambda k, pert=pert: evaluate.run_episodes(
-            env, driver, pert, k, num_episodes=1, max_steps=steps, record=True, frames=False)[1].metrics))
+    for name, fn in recorders.items():
         m = {k: np.asarray(v)[:, 0] for k, v in jax.device_get(fn(key)).items()}
-        n = int(np.argmax(m["done"] > 0)) + 1 if (m["done"] > 0).any() else steps  # a stuck car ends it early
+        n = int(np.argmax(m["done"] > 0)) + 1 if (m["done"] > 0).any() else len(m["done"])  # a stuck car ends it early
         m = {k: v[:n] for k, v in m.items()}
         s = s0 + np.cumsum(m["distance"])
         xy = np.asarray(jax.vmap(lambda a, b: track_lib.point_at(env.track, a, b)[0])(s, m["offset"]))
         runs[name] = (xy, m["offset"], m["damage"] > 0)
     return runs
-
-
-_recorders: dict = {}
 
 
 def trajectories(path: str = "docs/img/premise_trajectories.png", steps: int = 1000) -> str:
@@ -62,10 +59,12 @@ def trajectories(path: str = "docs/img/premise_trajectories.png", steps: int = 1
     env = make_env("michigan", obs_type="state", max_steps=steps)
     driver = evaluate.scripted_actor(scripted.scripted_driver, env)
     seeker = evaluate.scripted_actor(scripted.wall_seeker, env)
-    _recorders.clear()
+    recorders = {name: jit(lambda k, pert=pert: evaluate.run_episodes(
+        env, driver, pert, k, num_episodes=1, max_steps=steps, record=True, frames=False)[1].metrics)
+        for name, pert in (("alone", None), ("wall seeker 1 in 11", seeker))}
     chosen, matches = None, 0
     for seed in range(FIGURE_SEEDS):
-        runs = _paths(env, driver, seeker, jax.random.key(seed), steps)
+        runs = _paths(env, recorders, jax.random.key(seed))
         if not runs["alone"][2].any() and runs["wall seeker 1 in 11"][2].any():
             matches += 1
             chosen = (seed, runs) if chosen is None else chosen

@@ -128,24 +128,22 @@ def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, m
         v = FAILS if FAILS in verdicts else HOLDS if verdicts == {HOLDS} else INCONCLUSIVE
     else:
         v = verdict(pooled, min_seeds) if not missing else INCONCLUSIVE
+    if v != INCONCLUSIVE:
+        needed = None
+    elif every:  # every comparison must hold: the one that needs the most seeds decides
+        counts = [c["seeds_needed"] for c in done if c["verdict"] == INCONCLUSIVE]
+        needed = None if not counts or None in counts else max(counts)
+    else:
+        needed = stats.seeds_needed(per_seed, level) if pooled is not None else None
     parts = []
     if pooled is not None and not every:
         rng = f" [{pooled.lo:+.2f}, {pooled.hi:+.2f}]" if pooled.n >= 2 else " (one seed, no interval)"
         few = f" (fewer than {min_seeds} seeds: inconclusive)" if pooled.n < min_seeds else ""
         parts.append(f"mean difference over {len(done)} comparisons {pooled.mean:+.2f}{rng}, "
-                     f"{pooled.n} seeds{few}" + (_power(stats.seeds_needed(per_seed, level))
-                                                 if v == INCONCLUSIVE and pooled.n >= 2 else ""))
+                     f"{pooled.n} seeds{few}" + (_power(needed) if v == INCONCLUSIVE and pooled.n >= 2 else ""))
     parts += [_fmt(c) for c in done] or ["needed configs missing"]
     if missing:
         parts.append("missing: " + ", ".join(missing))
-    if v != INCONCLUSIVE:
-        needed = None
-    elif every:  # every comparison must hold: the one that needs the most seeds decides
-        open_ = [c for c in done if c["verdict"] == INCONCLUSIVE]
-        counts = [c["seeds_needed"] for c in open_]
-        needed = None if not open_ or None in counts else max(counts)
-    else:
-        needed = stats.seeds_needed(per_seed, level) if pooled is not None else None
     return {"claim": text, "verdict": v, "holds": {HOLDS: True, FAILS: False}.get(v),
             "evidence": "; ".join(parts), "difference": None if every else pooled, "comparisons": done,
             "seeds_needed": needed}

@@ -102,8 +102,6 @@ def _cpu_devices(count: int | None, seeds: int | None) -> None:
     """``--cpu-devices``: before anything starts JAX's backend; a clear error for a count that cannot shard."""
     if count is None:
         return
-    if count < 1:
-        raise ConfigError(f"--cpu-devices must be >= 1; got {count}")
     if count > 1 and seeds is not None and seeds % count:
         raise ConfigError(f"--cpu-devices {count} shards the seeds: --seeds must be a multiple of {count} "
                           f"(got {seeds})")
@@ -111,7 +109,7 @@ def _cpu_devices(count: int | None, seeds: int | None) -> None:
 
     try:
         sweep.use_cpu_devices(count)
-    except ValueError as err:
+    except ValueError as err:  # a count below 1, or a backend already running with another count
         raise ConfigError(str(err)) from None
 
 

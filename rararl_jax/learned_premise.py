@@ -33,6 +33,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from rararl_jax import stats
+from rararl_jax.premise import format_checks
 
 LAST = 3
 MAX_CRASH_SHARE = 0.20
@@ -139,9 +140,8 @@ def table(rows: Sequence[Mapping], reference: Mapping[str, Mapping], conditions:
     return "\n".join(lines)
 
 
-def format_gates(verdicts: Sequence[Mapping]) -> str:
-    """One line per gate: holds / DOES NOT HOLD, and its numbers."""
-    return "\n".join(f"- {'holds' if v['holds'] else 'DOES NOT HOLD'}: {v['name']} ({v['detail']})" for v in verdicts)
+#: One line per gate: holds / DOES NOT HOLD, and its numbers (the scripted premise's format).
+format_gates = format_checks
 
 
 __all__ = ["CONDITIONS", "LAST", "MAX_CRASH_SHARE", "MIN_CATASTROPHE", "MIN_PROGRESS_SHARE", "SEEKER_FACTOR",

@@ -83,13 +83,20 @@ def test_opposite_orderings_do_not_hold():
     assert got[3] == FAILS  # bsdqnadvriskaverse is now worse than bsdqnadv under attack
 
 
-def test_seed_noise_larger_than_the_effect_is_inconclusive():
+RISK_NOISE = {0: 1.0, 1: -1.0, 2: 1.0, 3: -1.0, 4: 0.0}  # bsdqnadvriskaverse's own noise per seed
+
+
+def _noisy_risk_gain(gain):
+    """The claims on the paper's table with the risk terms worth ``gain`` for adv (nothing for rand),
+    under config-specific noise of +-1 per seed on bsdqnadvriskaverse (:data:`RISK_NOISE`)."""
     v = copy.deepcopy(PAPER)
     v["bsdqnrandriskaverse"] = dict(v["bsdqnrand"])
-    v["bsdqnadvriskaverse"] = {k: x + 0.05 for k, x in v["bsdqnadv"].items()}
-    # Config-specific noise of +-1 per seed swamps a 0.05 improvement.
-    noise = {"bsdqnadvriskaverse": {0: 1.0, 1: -1.0, 2: 1.0, 3: -1.0, 4: 0.0}}
-    found = summarize_claims(make_rows(v, noise=noise))
+    v["bsdqnadvriskaverse"] = {k: x + gain for k, x in v["bsdqnadv"].items()}
+    return summarize_claims(make_rows(v, noise={"bsdqnadvriskaverse": RISK_NOISE}))
+
+
+def test_seed_noise_larger_than_the_effect_is_inconclusive():
+    found = _noisy_risk_gain(0.05)  # the noise swamps a 0.05 improvement
     c = found[2]
     assert c["verdict"] == INCONCLUSIVE and c["holds"] is None
     assert c["difference"].lo < 0 < c["difference"].hi
@@ -108,15 +115,11 @@ def test_seed_noise_larger_than_the_effect_is_inconclusive():
 def test_an_inconclusive_claim_says_how_many_seeds_would_decide_it():
     from rararl_jax import stats
 
-    v = copy.deepcopy(PAPER)
-    v["bsdqnrandriskaverse"] = dict(v["bsdqnrand"])
-    v["bsdqnadvriskaverse"] = {k: x + 0.5 for k, x in v["bsdqnadv"].items()}
-    noise = {"bsdqnadvriskaverse": {0: 1.0, 1: -1.0, 2: 1.0, 3: -1.0, 4: 0.0}}
-    found = summarize_claims(make_rows(v, noise=noise))
+    found = _noisy_risk_gain(0.5)
     c = found[2]
     # (c)'s per-seed difference: the mean of its four comparisons, two of them 0 (the rand pairs are
     # equal) and two 0.5 + the seed's noise (the adv pair under random and under adversarial)
-    per_seed = [0.5 * (0.5 + noise["bsdqnadvriskaverse"][s]) for s in SEEDS]
+    per_seed = [0.5 * (0.5 + RISK_NOISE[s]) for s in SEEDS]
     assert c["verdict"] == INCONCLUSIVE and c["seeds_needed"] == stats.seeds_needed(per_seed)
     assert 5 < c["seeds_needed"] < 40 and f"about {c['seeds_needed']} seeds would decide it" in c["evidence"]
     assert all(f["seeds_needed"] is None for f in found if f["verdict"] != INCONCLUSIVE)

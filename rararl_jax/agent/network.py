@@ -101,7 +101,7 @@ class EnsembleQNetwork(nn.Module):
       hidden: width of the shared Dense after the torso (512 in the paper).
       layer_norm: LayerNorm before the ReLU of every MLP-torso layer and of the
         shared Dense (``torso="mlp"`` only; a stabiliser of the state learner,
-        docs/learning_premise.md).
+        docs/learning_paper_state.md).
       conv_impl: conv formulation of the Nature torso, see
         :class:`NatureTorso` (``None``: ``"dot"`` on CPU, ``"lax"`` else).
     """

@@ -337,16 +337,19 @@ def point_at(track: Track, s, p=0.0):
     return c + p * normal, jnp.arctan2(tan[1], tan[0])
 
 
+def _nearest_point(track: Track, s):
+    """Index of the track point nearest arc length s (wrapped; s may be an array)."""
+    return jnp.round(jnp.mod(s, track.length) / track.ds).astype(jnp.int32) % track.num_points
+
+
 def curvature_at(track: Track, s):
     """Signed curvature (1/m) at arc length s (nearest point; s may be an array)."""
-    i = jnp.round(jnp.mod(s, track.length) / track.ds).astype(jnp.int32) % track.num_points
-    return track.curvature[i]
+    return track.curvature[_nearest_point(track, s)]
 
 
 def peak_curvature_at(track: Track, s):
     """:attr:`Track.curvature_peak` at arc length s (1/m, nearest point; s may be an array)."""
-    i = jnp.round(jnp.mod(s, track.length) / track.ds).astype(jnp.int32) % track.num_points
-    return track.curvature_peak[i]
+    return track.curvature_peak[_nearest_point(track, s)]
 
 
 def wrap_ds(track: Track, ds):
