@@ -55,6 +55,8 @@ def build_network(agent: AgentConfig, obs_type: str) -> EnsembleQNetwork:
         mlp_features=tuple(agent.mlp_features),
         hidden=agent.hidden,
         layer_norm=agent.layer_norm,
+        dueling=agent.dueling,
+        head_hidden=agent.head_hidden,
     )
 
 

@@ -92,6 +92,11 @@ class AgentConfig:
     layer_norm: bool = False
     """LayerNorm before each ReLU of the MLP torso and the dense layer after it (``state``
     observations only; a stabiliser, not part of the paper's algorithm)."""
+    dueling: bool = False
+    """Each head as value + advantage, Q = V + A - mean A (Wang et al. 2016): the network's
+    parameterisation only; the loss and targets are the paper's."""
+    head_hidden: int = 0
+    """Width of a hidden Dense of each head's own (Osband et al. 2016); 0: linear heads."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,6 +239,10 @@ SCALE_KEYS = frozenset(
         "adversary.hidden",
         "protagonist.layer_norm",
         "adversary.layer_norm",
+        "protagonist.dueling",
+        "adversary.dueling",
+        "protagonist.head_hidden",
+        "adversary.head_hidden",
         "protagonist.adam_eps",
         "adversary.adam_eps",
         "protagonist.max_grad_norm",

@@ -113,7 +113,7 @@ def _check_signs(config) -> None:
     for key, value in values.items():
         if value <= 0:
             raise ConfigError(f"config key '{key}' must be > 0; got {value}")
-    nonneg = ["seed", "schedule.xi", "schedule.n"] + [
+    nonneg = ["seed", "schedule.xi", "schedule.n", "protagonist.head_hidden", "adversary.head_hidden"] + [
         f"train.{k}" for k in ("learning_starts", "eps_begin", "adversary_eps_begin", "frame_capacity",
                                "checkpoint_every")]
     for key in nonneg:

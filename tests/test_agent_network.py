@@ -78,6 +78,36 @@ def test_layer_norm_torso_normalises_before_each_relu():
     assert "shared_norm" not in plain.init(jax.random.key(0), x)["params"]
 
 
+@pytest.mark.parametrize("head_hidden", [0, 5])
+@pytest.mark.parametrize("dueling", [False, True])
+def test_dueling_and_per_head_hidden_layers_match_a_hand_computation(dueling, head_hidden):
+    """dueling: Q^i = V^i + A^i - mean_a A^i per head; head_hidden: each head's own Dense + ReLU
+    (its own slice of one batched kernel) before its outputs; a head subset equals those heads of the whole."""
+    net = EnsembleQNetwork(num_heads=3, num_actions=4, torso="mlp", mlp_features=(6,), hidden=8,
+                           dueling=dueling, head_hidden=head_hidden)
+    x = jax.random.normal(jax.random.key(7), (5, 7))
+    params = net.init(jax.random.key(0), x)
+    p = params["params"]
+    assert ("value" in p) == dueling and ("head_hidden" in p) == bool(head_hidden)
+    h = np.maximum(x @ p["torso"]["Dense_0"]["kernel"] + p["torso"]["Dense_0"]["bias"], 0)
+    h = np.maximum(h @ p["shared"]["kernel"] + p["shared"]["bias"], 0)
+    ref = np.zeros((5, 3, 4))
+    for i in range(3):
+        hi = h
+        if head_hidden:
+            w, b = np.asarray(p["head_hidden"]["kernel"]), np.asarray(p["head_hidden"]["bias"])
+            hi = np.maximum(h @ w[:, i * 5:(i + 1) * 5] + b[i * 5:(i + 1) * 5], 0)
+        w, b = np.asarray(p["heads"]["kernel"]), np.asarray(p["heads"]["bias"])
+        qi = hi @ w[:, i * 4:(i + 1) * 4] + b[i * 4:(i + 1) * 4]
+        if dueling:
+            v = hi @ np.asarray(p["value"]["kernel"])[:, i:i + 1] + np.asarray(p["value"]["bias"])[i]
+            qi = v + qi - qi.mean(-1, keepdims=True)
+        ref[:, i] = qi
+    np.testing.assert_allclose(np.asarray(net.apply(params, x)), ref, rtol=1e-4, atol=1e-5)
+    sub = net.apply(params, x, heads=jnp.array([2, 0]))
+    np.testing.assert_allclose(np.asarray(sub), ref[:, [2, 0]], rtol=1e-4, atol=1e-5)
+
+
 def test_bad_torso_and_rank():
     with pytest.raises(ValueError, match="torso"):
         EnsembleQNetwork(2, torso="resnet").init(jax.random.key(0), jnp.zeros((1, 4)))

@@ -105,6 +105,8 @@ def test_set_overrides_and_types():
         (("bsdqn", "cpu", ("protagonist.adam_eps=0",)), "'protagonist.adam_eps' must be > 0"),
         (("bsdqn", "cpu", ("adversary.max_grad_norm=-1",)), "'adversary.max_grad_norm' must be >= 0"),
         (("bsdqn", "cpu", ("protagonist.layer_norm=yes please",)), "'protagonist.layer_norm' must be true/false"),
+        (("bsdqn", "cpu", ("adversary.head_hidden=-1",)), "'adversary.head_hidden' must be >= 0"),
+        (("bsdqn", "cpu", ("protagonist.dueling=maybe",)), "'protagonist.dueling' must be true/false"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, match):

@@ -104,6 +104,11 @@ class EnsembleQNetwork(nn.Module):
         docs/learning_paper_state.md).
       conv_impl: conv formulation of the Nature torso, see
         :class:`NatureTorso` (``None``: ``"dot"`` on CPU, ``"lax"`` else).
+      dueling: each head as a value and an advantage stream on the same input,
+        ``Q^i(s, a) = V^i(s) + A^i(s, a) - mean_a' A^i(s, a')`` (Wang et al. 2016);
+        the loss and targets are unchanged.
+      head_hidden: width of a Dense + ReLU layer of each head's own before its
+        output (Osband et al. 2016's heads); 0: the heads are linear.
     """
 
     num_heads: int
@@ -113,6 +118,8 @@ class EnsembleQNetwork(nn.Module):
     hidden: int = 512
     conv_impl: str | None = None
     layer_norm: bool = False
+    dueling: bool = False
+    head_hidden: int = 0
 
     @nn.compact
     def __call__(self, obs: jax.Array, heads: jax.Array | None = None) -> jax.Array:
@@ -140,7 +147,17 @@ class EnsembleQNetwork(nn.Module):
         if self.layer_norm and self.torso == "mlp":
             h = nn.LayerNorm(name="shared_norm")(h)
         h = nn.relu(h)
-        return _Heads(self.num_heads, self.num_actions, name="heads")(h, heads)
+        if self.head_hidden:
+            ln = self.layer_norm and self.torso == "mlp"
+            h = _HeadHidden(self.num_heads, self.head_hidden, ln, name="head_hidden")(h, heads)
+            heads_in = None  # h is already [B, m, H]: one input per computed head
+        else:
+            heads_in = heads
+        q = _Heads(self.num_heads, self.num_actions, name="heads")(h, heads_in, heads)
+        if not self.dueling:
+            return q
+        v = _Heads(self.num_heads, 1, name="value")(h, heads_in, heads)  # [B, m, 1]
+        return v + q - jnp.mean(q, axis=-1, keepdims=True)
 
 
 class _Heads(nn.Module):
@@ -151,12 +168,42 @@ class _Heads(nn.Module):
     num_actions: int
 
     @nn.compact
-    def __call__(self, h: jax.Array, heads: jax.Array | None) -> jax.Array:
+    def __call__(self, h: jax.Array, heads_in: jax.Array | None, heads: jax.Array | None) -> jax.Array:
+        """``h``: [B, hidden] shared by every head, or [B, m, hidden] with one input per
+        computed head (``heads_in=None`` then, and ``heads`` names those m heads)."""
         k, a = self.num_heads, self.num_actions
         kernel = self.param("kernel", nn.initializers.lecun_normal(), (h.shape[-1], k * a))
         bias = self.param("bias", nn.initializers.zeros_init(), (k * a,))
-        if heads is None:
+        if h.ndim == 3:
+            kernel, bias = kernel.reshape(-1, k, a), bias.reshape(k, a)
+            if heads is not None:
+                kernel, bias = jnp.take(kernel, heads, axis=1), jnp.take(bias, heads, axis=0)
+            return jnp.einsum("bmh,hma->bma", h, kernel) + bias  # [B, m, A]
+        if heads_in is None:
             return (h @ kernel + bias).reshape((h.shape[0], k, a))  # [B, k, A]
-        kernel = jnp.take(kernel.reshape(-1, k, a), heads, axis=1)  # [hidden, m, A]
-        bias = jnp.take(bias.reshape(k, a), heads, axis=0)  # [m, A]
+        kernel = jnp.take(kernel.reshape(-1, k, a), heads_in, axis=1)  # [hidden, m, A]
+        bias = jnp.take(bias.reshape(k, a), heads_in, axis=0)  # [m, A]
         return jnp.einsum("bh,hma->bma", h, kernel) + bias  # [B, m, A]
+
+
+class _HeadHidden(nn.Module):
+    """Each head's own Dense(width) (+ LayerNorm) + ReLU on the shared features, as one
+    ``[hidden, k * width]`` kernel: [B, hidden] -> [B, m, width] for the heads ``heads``
+    (all k when None)."""
+
+    num_heads: int
+    width: int
+    layer_norm: bool
+
+    @nn.compact
+    def __call__(self, h: jax.Array, heads: jax.Array | None) -> jax.Array:
+        k, w = self.num_heads, self.width
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (h.shape[-1], k * w))
+        bias = self.param("bias", nn.initializers.zeros_init(), (k * w,))
+        kernel, bias = kernel.reshape(-1, k, w), bias.reshape(k, w)
+        if heads is not None:
+            kernel, bias = jnp.take(kernel, heads, axis=1), jnp.take(bias, heads, axis=0)
+        z = jnp.einsum("bh,hmw->bmw", h, kernel) + bias  # [B, m, width]
+        if self.layer_norm:
+            z = nn.LayerNorm(name="norm")(z)  # over each head's own width
+        return nn.relu(z)
