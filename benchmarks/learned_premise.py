@@ -29,12 +29,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # _machine beside this
 
 from _machine import footer, header, load_avg  # noqa: E402
 
+from rararl_jax import build  # noqa: E402
 from rararl_jax import evaluate as ev  # noqa: E402
 from rararl_jax import figures  # noqa: E402
 from rararl_jax import learned_premise as lp  # noqa: E402
 from rararl_jax import reproduce  # noqa: E402
 from rararl_jax._xla import enable_compilation_cache  # noqa: E402
-from rararl_jax.config import load_config  # noqa: E402
 from rararl_jax.rundir import RunDir  # noqa: E402
 
 LABELS = {"none": "no perturbation", "random": "random 1 in 11", "wall_seeker": "wall seeker 1 in 11",
@@ -146,8 +146,7 @@ def _run(args) -> list[dict]:
     eval_s = time.perf_counter() - t1
     episodes = args.episodes or config.eval.episodes
     verdicts = lp.gates(rows, reference, config.train.total_steps)
-    net = (f"MLP {list(config.protagonist.mlp_features)} + Dense {config.protagonist.hidden}"
-           + (", LayerNorm" if config.protagonist.layer_norm else ""))
+    net = build.describe_network(config.protagonist, config.env.obs_type)
     lines = [
         "# The learned-driver premise",
         "",

@@ -60,6 +60,15 @@ def build_network(agent: AgentConfig, obs_type: str) -> EnsembleQNetwork:
     )
 
 
+def describe_network(agent: AgentConfig, obs_type: str) -> str:
+    """One line naming the network of :func:`build_network`, e.g. ``MLP [128, 128] + Dense 128, LayerNorm``."""
+    torso = "Nature-DQN torso" if obs_type == "pixels" else f"MLP {list(agent.mlp_features)}"
+    extras = [name for name, on in (("LayerNorm", agent.layer_norm and obs_type != "pixels"),
+                                    ("dueling heads", agent.dueling),
+                                    (f"a hidden {agent.head_hidden} per head", agent.head_hidden)) if on]
+    return f"{torso} + Dense {agent.hidden}" + "".join(f", {e}" for e in extras) + f", k = {agent.num_heads}"
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class AgentSpec:
     """One agent that takes turns, as static data (the trainer and evaluator close over it).

@@ -225,30 +225,59 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     """``python -m rararl_jax.reproduce``: train the six configs, evaluate them, write Table 1 and figures."""
     p = argparse.ArgumentParser(prog="python -m rararl_jax.reproduce",
                                 description="Train the six configs, evaluate them, write Table 1 and figures. "
-                                            "Run it again on the same --out to resume a killed reproduction.")
+                                            "Run it again on the same --out to resume a killed reproduction, "
+                                            "or with a larger --seeds to add seeds to it.")
     p.add_argument("--scale", default="cpu", help=f"one of {', '.join(SCALE_NAMES)} (default cpu)")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per config, vmapped (default 5)")
+    p.add_argument("--seeds", type=int, default=5,
+                   help="seeds per config, vmapped (default 5); more than --out holds trains only the new ones "
+                        "(seed numbers continue, in runs/NAME+seedsA-B), fewer is an error")
     p.add_argument("--out", default=None, help="results directory (default results/SCALE)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--stress-every", type=int, default=None, metavar="K",
                    help="also evaluate with one perturbation after every K protagonist actions")
     p.add_argument("--cpu-devices", type=int, default=None, metavar="N",
                    help="split the CPU into N JAX devices and shard each config's seeds over them "
-                        "(--seeds a multiple of N; default: JAX's, 1)")
+                        "(the seeds to train, --seeds less those --out holds, a multiple of N; default: JAX's, 1)")
     args = p.parse_args(argv)
 
     def go() -> int:
         from rararl_jax.reproduce import reproduce
 
-        _cpu_devices(args.cpu_devices, args.seeds)
+        _cpu_devices(args.cpu_devices, None)  # the seeds to add are checked by reproduce, which knows --out's
 
         if args.scale not in SCALE_NAMES:
             raise ConfigError(f"unknown scale '{args.scale}'; allowed: {', '.join(SCALE_NAMES)}")
         index = reproduce(args.scale, args.seeds, args.out or f"results/{args.scale}", overrides=args.overrides,
-                          stress_every=args.stress_every)
+                          stress_every=args.stress_every, cpu_devices=args.cpu_devices)
         return EXIT_INTERRUPTED if index is None else 0
 
     return guard(go, lambda: "interrupted; run the same command again to resume")
+
+
+def risk_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m rararl_jax.risk RESULTS_DIR [--runs RUNS_DIR] [--episodes N]``: does the variance see the risk?"""
+    p = argparse.ArgumentParser(prog="python -m rararl_jax.risk",
+                                description="Write RESULTS_DIR/risk.md (+ risk.json, risk_episode.png, "
+                                            "risk_auc.png): the ROC AUC of the ensemble's head variance as a "
+                                            "predictor of catastrophes, on the final snapshots of a reproduction.")
+    p.add_argument("results_dir")
+    p.add_argument("--runs", default=None,
+                   help="the reproduction's runs folder (default RESULTS_DIR/runs, else RESULTS_DIR/../runs)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="fixed evaluation episodes (default each config's eval.episodes)")
+    args = p.parse_args(argv)
+
+    def go() -> int:
+        from rararl_jax._xla import enable_compilation_cache
+        from rararl_jax.risk import write_risk_report
+
+        enable_compilation_cache()
+        if args.episodes is not None and args.episodes < 1:
+            raise ConfigError(f"--episodes must be a positive number; got {args.episodes}")
+        print(f"wrote {write_risk_report(args.results_dir, args.runs, episodes=args.episodes)}")
+        return 0
+
+    return guard(go)
 
 
 def results_main(argv: Sequence[str] | None = None) -> int:

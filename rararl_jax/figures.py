@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import textwrap
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -274,6 +275,7 @@ def save_filmstrip_figure(
     bottom_label: str = "random perturbation",
     panel_titles: Any = None,
     max_panels: int = 8,
+    caption: str = "",
 ) -> str:
     """Two rows of rollout frames, like the paper's Fig. 6.
 
@@ -292,6 +294,8 @@ def save_filmstrip_figure(
         sequence has one entry per frame (subsampled with the frames) or one
         per shown panel, e.g. ``"t=40 A"`` where the adversary acted.
       max_panels: most panels per row.
+      caption: text printed under the two rows (wrapped to the figure's
+        width); none when empty, and the figure is then as without it.
 
     Returns:
       The path written.
@@ -305,7 +309,13 @@ def save_filmstrip_figure(
     aspect = max(top.shape[1] / top.shape[2], bot.shape[1] / bot.shape[2])
     panel_w = 1.7
     has_titles = any(any(t) for t in titles)
-    fig = Figure(figsize=(0.5 + panel_w * ncols, 2 * (panel_w * aspect + (0.3 if has_titles else 0.1)) + 0.1))
+    width = 0.5 + panel_w * ncols
+    height = 2 * (panel_w * aspect + (0.3 if has_titles else 0.1)) + 0.1
+    # The caption: wrapped to the width at 9 pt, in a band of cap_h inches added under the rows.
+    cap_lines = [line for para in caption.splitlines()
+                 for line in (textwrap.wrap(para, max(40, int(width * 13))) or [""])] if caption.strip() else []
+    cap_h = 0.17 * len(cap_lines) + 0.08 if cap_lines else 0.0
+    fig = Figure(figsize=(width, height + cap_h))
     axes = np.atleast_2d(fig.subplots(2, ncols, squeeze=False))
     for r, (frames, label) in enumerate(((top, top_label), (bot, bottom_label))):
         for c in range(ncols):
@@ -320,8 +330,13 @@ def save_filmstrip_figure(
                 ax.set_title(titles[r][c], fontsize=9)
             if c == 0:
                 ax.set_ylabel(label, fontsize=10)
+    upper, lower = (0.93 if has_titles else 0.98), 0.02
+    if cap_lines:  # the same margins in inches as without a caption, the caption's band under them
+        total = height + cap_h
+        upper, lower = 1.0 - (1.0 - upper) * height / total, (lower * height + cap_h) / total
+        fig.text(0.5, 0.04 / total, "\n".join(cap_lines), ha="center", va="bottom", fontsize=9, linespacing=1.25)
     fig.subplots_adjust(left=0.5 / (0.5 + panel_w * ncols) + 0.005, right=0.995,
-                        top=0.93 if has_titles else 0.98, bottom=0.02,
+                        top=upper, bottom=lower,
                         wspace=0.04, hspace=0.18 if has_titles else 0.05)
     return _save(fig, path)
 

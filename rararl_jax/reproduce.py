@@ -1,6 +1,6 @@
 """The paper's pipeline in one command: train the six configs, evaluate them with power, write the report.
 
-``python -m rararl_jax.reproduce --scale S [--seeds N] [--out DIR] [--stress-every K]``
+``python -m rararl_jax.reproduce --scale S [--seeds N] [--out DIR] [--stress-every K] [--cpu-devices D]``
 (the CLI is :func:`rararl_jax.cli.reproduce_main`)
 
 1. trains ``dqn, bsdqn, bsdqnrand, bsdqnrandriskaverse, bsdqnadv,
@@ -9,14 +9,29 @@
    vmapped. A run counts as done only when its final checkpoint and snapshot
    are complete (:meth:`rararl_jax.rundir.RunDir.is_complete`): a done run is
    reused, a partial one resumed from its last checkpoint;
+
+   **More seeds** than ``OUT`` holds train only the new ones: with seeds
+   0-4 in ``OUT/runs/NAME``, ``--seeds 8`` trains seeds 5-7 as one more run,
+   ``OUT/runs/NAME+seeds5-7`` (one seed: ``NAME+seed5``), with exactly the keys
+   they have in one 8-seed sweep (:func:`rararl_jax.sweep.seed_keys` folds the
+   seed index into the config's seed), and reuses seeds 0-4 as they are. A
+   partial extra run resumes like any other; all of a config's runs must hold
+   its config, and together seeds 0, 1, ... without a gap. **Fewer seeds**
+   than ``OUT`` holds is a :class:`~rararl_jax.rundir.RunError` (remove the
+   extra runs, or ask for all of them): a reproduction never silently drops
+   trained seeds. With ``--cpu-devices D`` the seeds a call *adds* must be a
+   multiple of ``D`` (they train as one sharded sweep). Folder names count
+   seed indices in the sweep, which are the seed numbers for the default
+   ``seed: 0``;
 2. evaluates every snapshot of every config, and the scripted limit driver
    as a fixed victim, on the same fixed episodes (:func:`rararl_jax.evaluate.start_keys`)
    under: no perturbation, random perturbation, the final trained adversary of
    ``bsdqnadvriskaverse`` (seed 0, the paper's ``adversarial``), and the two
    fixed attackers of every driver, the scripted ``wall_seeker`` and the final
    adversary of ``advscripted`` (seed 0). Each snapshot's rows are kept in
-   ``OUT/eval/PASS/CONFIG/STEP.json``, so a killed evaluation resumes at the
-   snapshot it was on;
+   ``OUT/eval/PASS/RUN/STEP.json`` (``RUN``: ``CONFIG``, or an extra-seed run's
+   ``CONFIG+seeds5-7``), so a killed evaluation resumes at the snapshot it was
+   on and seeds added later do not re-evaluate the finished ones;
 3. writes ``table1.md`` / ``.csv`` (the paper's form: best over snapshots),
    ``table_powered.md`` / ``.csv`` (final snapshot and last-three mean with 95%
    bootstrap intervals over seeds, crash shares, the paper's statistic beside
@@ -37,10 +52,12 @@ of 10, into ``OUT/stress-K/``.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import os
 import platform
+import re
 import shutil
 import subprocess
 import time
@@ -48,11 +65,10 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import jax
-import numpy as np
 
 from rararl_jax import build
 from rararl_jax import evaluate as ev
-from rararl_jax import figures, power, report, results
+from rararl_jax import figures, filmstrip, power, report, results, risk
 from rararl_jax._xla import enable_compilation_cache
 from rararl_jax.claims import summarize_claims
 from rararl_jax.config import ConfigError, load_config
@@ -63,6 +79,7 @@ ADV_SOURCE = "bsdqnadvriskaverse"  # whose final adversary is the paper's ``adve
 ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")  # their TD credit is plotted
 REFERENCE_ATTACKER = "advscripted"  # the reference run: scripted protagonist, learned adversary
 STAND_IN = "bsdqnadv"  # whose adversary stands in for advscripted's until that config exists
+_EXTRA = re.compile(r"^(?P<name>[^+]+)\+seeds?(?P<first>\d+)(?:-(?P<last>\d+))?$")  # NAME+seeds5-7, NAME+seed5
 
 
 class WallClock:
@@ -107,50 +124,162 @@ def reference_available(scale: str, overrides: Sequence[str] = ()) -> bool:
     return True
 
 
+def extra_run_name(name: str, first: int, count: int) -> str:
+    """The folder of config ``name``'s run of seeds ``first .. first + count - 1`` added to an existing sweep."""
+    return f"{name}+seed{first}" if count == 1 else f"{name}+seeds{first}-{first + count - 1}"
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedRun:
+    """One run directory of a config's seeds in a reproduction: seed indices ``first .. first + count - 1``."""
+
+    run: RunDir
+    first: int
+    count: int
+
+    def text(self) -> str:
+        return f"seed {self.first}" if self.count == 1 else f"seeds {self.first}-{self.first + self.count - 1}"
+
+
+def _found(runs: Path, name: str) -> list[SeedRun]:
+    """Every folder of config ``name`` in ``runs`` (``NAME``, then ``NAME+seeds..`` by first seed), run or not.
+
+    Raises:
+      RunError: an extra-seed folder's run.json does not hold the seeds its name says.
+    """
+    found = []
+    base = RunDir(runs / name)
+    if base.path.exists():
+        info = base.info()
+        count = int(info.get("num_seeds", len(base.seeds()) if base.is_run() else 0))
+        found.append(SeedRun(base, int(info.get("first_seed", 0)), count))
+    extras = []
+    for path in runs.iterdir() if runs.is_dir() else ():
+        m = _EXTRA.match(path.name)
+        if m and m["name"] == name and path.is_dir():
+            first = int(m["first"])
+            part = SeedRun(RunDir(path), first, int(m["last"] or first) - first + 1)
+            info = part.run.info()
+            if info and (int(info.get("first_seed", 0)), int(info.get("num_seeds", 0))) != (first, part.count):
+                raise RunError(f"{path} is named for {part.text()} of {name}, but its run.json holds "
+                               f"{info.get('num_seeds')} seed(s) from index {info.get('first_seed', 0)}; "
+                               "remove that run")
+            extras.append(part)
+    return found + sorted(extras, key=lambda p: p.first)
+
+
+def seed_runs(runs: str | Path, name: str) -> list[RunDir]:
+    """The run directories that hold config ``name``'s seeds in a reproduction's ``runs`` folder, by seed.
+
+    ``runs/NAME`` (seeds 0..), then the runs that added seeds to it (``NAME+seeds5-7``, ...).
+    """
+    return [p.run for p in _found(Path(runs), name) if p.run.is_run()]
+
+
+def plan_seeds(runs: Path, name: str, config: Any, seeds: int,
+               cpu_devices: int | None = None) -> tuple[list[SeedRun], list[SeedRun]]:
+    """The runs that give config ``name`` its first ``seeds`` seeds in ``runs``; nothing is written.
+
+    Returns:
+      ``(runs to have, folders to remove)``: the existing runs with a checkpoint, in seed
+      order (complete: reused; partial: resumed), then a new one for the seeds they lack, if any;
+      and the folders without any checkpoint (killed before their first: nothing to resume).
+
+    Raises:
+      RunError: a folder of ``name`` holds another config, the runs leave a gap in the seeds,
+        or they hold more than ``seeds`` seeds.
+      ConfigError: ``cpu_devices`` > 1 and the seeds to add are not a multiple of it.
+    """
+    found = _found(runs, name)
+    for part in found:
+        if part.run.is_run():
+            _check_same(part.run, config)
+    kept = [p for p in found if p.run.has_checkpoints()]
+    stale = [p for p in found if not p.run.has_checkpoints()]
+    held = 0
+    for part in kept:
+        if part.first != held:
+            missing = f"seed {held}" if part.first == held + 1 else f"seeds {held}-{part.first - 1}"
+            raise RunError(f"{part.run.path} holds {part.text()} of {name}, but {runs} holds no run of its "
+                           f"{missing}; remove that run or restore the missing one")
+        held += part.count
+    if held > seeds:
+        listed = ", ".join(str(p.run.path) for p in kept)
+        raise RunError(f"{runs} holds {held} seeds of {name} ({listed}), more than the {seeds} of this "
+                       f"reproduction; pass --seeds {held} (trained seeds are never dropped silently), or remove "
+                       "the last of those runs and ask for the seeds that are left")
+    new = seeds - held
+    if new and cpu_devices is not None and cpu_devices > 1 and new % cpu_devices:
+        if not held:
+            raise ConfigError(f"--cpu-devices {cpu_devices} shards the seeds: --seeds must be a multiple of "
+                              f"{cpu_devices} (got {seeds})")
+        up = held + -(-new // cpu_devices) * cpu_devices
+        raise ConfigError(f"--cpu-devices {cpu_devices} shards the seeds: the {new} seed(s) that --seeds {seeds} "
+                          f"adds to the {held} of {name} in {runs} must be a multiple of {cpu_devices} "
+                          f"(e.g. --seeds {up})")
+    if new:
+        path = runs / (name if not kept else extra_run_name(name, held, new))
+        kept.append(SeedRun(RunDir(path), held, new))
+    return kept, stale
+
+
 def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
               configs: Sequence[str] = report.CONFIG_ORDER, log: Callable[[str], None] = print,
-              clock: WallClock | None = None) -> bool:
-    """Train every config into ``out/runs/NAME``: complete runs reused, partial ones resumed.
+              clock: WallClock | None = None, cpu_devices: int | None = None) -> bool:
+    """Train every config's ``seeds`` seeds into ``out/runs``: complete runs reused, partial ones resumed.
+
+    A config whose runs hold fewer seeds gets one more run of the missing ones
+    (:func:`plan_seeds`; seed numbers continue). Every config is checked before
+    anything trains.
 
     Returns:
       False when a run was interrupted (Ctrl-C: it saved a checkpoint and the
       reproduction stops there), else True.
+
+    Raises:
+      RunError, ConfigError: as :func:`plan_seeds`, before anything trains.
     """
+    if seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1; got {seeds}")
+    runs = out / "runs"
+    wanted = {name: load_config(name, scale, overrides) for name in configs}
+    plans = {name: plan_seeds(runs, name, wanted[name], seeds, cpu_devices) for name in configs}
     for name in configs:
-        run_dir = RunDir(out / "runs" / name)
-        wanted = load_config(name, scale, overrides)
-        if run_dir.is_run():
-            _check_same(run_dir, wanted, seeds)
-        if run_dir.is_complete():
-            log(f"[{name}] already trained in {run_dir.path}")
-            continue
-        partial = run_dir.has_checkpoints()
-        if run_dir.path.exists() and not partial:  # killed before its first checkpoint: nothing to resume
-            log(f"[{name}] {run_dir.path} has no complete checkpoint; training it from the start")
-            shutil.rmtree(run_dir.path)
-        config = None if partial else wanted
-        if clock is not None:
-            clock.phase(f"train/{name}")
-
-        def log_tick(line: str) -> None:
-            log(line)
+        parts, stale = plans[name]
+        for part in stale:  # killed before its first checkpoint: nothing to resume
+            again = any(p.run.path == part.run.path for p in parts)
+            log(f"[{name}] {part.run.path} has no complete checkpoint; "
+                + ("training it from the start" if again else "removing it (nothing to resume)"))
+            shutil.rmtree(part.run.path)
+        for part in parts:
+            run_dir = part.run
+            if run_dir.is_complete():
+                log(f"[{name}] already trained in {run_dir.path}")
+                continue
+            partial = run_dir.has_checkpoints()
             if clock is not None:
-                clock.tick()
+                clock.phase(f"train/{name}")
 
-        result = run(config, run_dir.path, num_seeds=seeds, resume=partial, log=log_tick)
-        if result.interrupted:
-            return False
-        figures.plot_run(run_dir.path)
+            def log_tick(line: str) -> None:
+                log(line)
+                if clock is not None:
+                    clock.tick()
+
+            result = run(None if partial else wanted[name], run_dir.path, num_seeds=part.count, resume=partial,
+                         first_seed=part.first, log=log_tick)
+            if result.interrupted:
+                return False
+            figures.plot_run(run_dir.path)
     return True
 
 
-def _check_same(run_dir: RunDir, config: Any, seeds: int) -> None:
-    """RunError unless the run in ``run_dir`` was started with ``config`` and ``seeds`` (no mixed reproduction)."""
-    saved, num = run_dir.config(), int(run_dir.info().get("num_seeds", len(run_dir.seeds())))
-    if saved != config or num != seeds:
-        raise RunError(f"{run_dir.path} holds a {saved.name} run at scale {saved.scale} with {num} seed(s), "
-                       f"not the {seeds} seed(s) of this reproduction's config (scale {config.scale}); "
-                       "use another --out or remove that run")
+def _check_same(run_dir: RunDir, config: Any) -> None:
+    """RunError unless the run in ``run_dir`` was started with ``config`` (no mixed reproduction)."""
+    saved = run_dir.config()
+    if saved != config:
+        raise RunError(f"{run_dir.path} holds a {saved.name} run at scale {saved.scale}, not this reproduction's "
+                       f"config {config.name} at scale {config.scale} (or another --set); use another --out "
+                       "or remove that run")
 
 
 def attackers(runs: Path, available: bool) -> tuple[dict[str, Any], dict[str, str], list[str]]:
@@ -185,48 +314,26 @@ def attackers(runs: Path, available: bool) -> tuple[dict[str, Any], dict[str, st
 
 def evaluate_all(runs: Path, perturbers: dict[str, Any], cache: Path, *, perturb_every: int | None = None,
                  log: Callable[[str], None] = print) -> list[dict]:
-    """Curve rows of every snapshot of the six configs and of the scripted reference, cached per snapshot."""
+    """Curve rows of every snapshot of the six configs (all their seed runs) and of the scripted reference,
+    cached per run and snapshot (``cache/RUN/STEP.json``)."""
     rows = []
     extra = {k: v for k, v in perturbers.items() if k != "adversarial"}
     for name in report.CONFIG_ORDER:
-        rows += ev.evaluate_run(runs / name, perturbers["adversarial"], attackers=extra,
-                                perturb_every=perturb_every, cache=cache / name, log=log,
-                                td_conditions=("adversarial",) if name in ADV_CONFIGS else ())
+        for run_dir in seed_runs(runs, name):  # NAME, then any runs that added seeds: rows carry their seeds
+            rows += ev.evaluate_run(run_dir.path, perturbers["adversarial"], attackers=extra,
+                                    perturb_every=perturb_every, cache=cache / run_dir.path.name, log=log,
+                                    td_conditions=("adversarial",) if name in ADV_CONFIGS else ())
     config = RunDir(runs / report.CONFIG_ORDER[0]).config()
     rows += ev.evaluate_reference(config, perturbers["adversarial"], attackers=extra, perturb_every=perturb_every,
                                   cache=cache / f"{ev.REFERENCE_DRIVER}.json", log=log)
     return rows
 
 
-def filmstrip(protagonist_run: Path, adversary: Any, path: Path,
-              steps: int = 120, perturb_every: int | None = None) -> str:
-    """Fig. 6: one protagonist, top row with the adversary, bottom with random perturbation.
-
-    ``adversary``: a trained adversary (:class:`~rararl_jax.evaluate.TrainedAgent`) or a
-    scripted adversary's name. The protagonist is seed 0 of the run's last snapshot, with its lambda.
-    """
-    run_dir = RunDir(protagonist_run)
-    config = run_dir.config()
-    params = jax.tree.map(lambda x: np.asarray(x)[0], run_dir.load_snapshot()["protagonist"])
-    lam = ev.run_hparams(run_dir, config)["protagonist"].risk_lambda[0]
-    env = build.build_env(config, max_steps=steps)
-    prot = ev.network_actor(config, "protagonist", params, lam)
-    rows = []
-    for pert in (ev.adversary_actor(adversary, env), ev.random_actor()):
-        _, rec = ev.run_episodes(env, prot, pert, jax.random.key(ev.EVAL_SEED), num_episodes=1,
-                                 max_steps=steps, record=True,
-                                 perturb_every=perturb_every or config.eval.perturb_every)
-        rows.append((np.asarray(rec.frames)[:, 0], np.asarray(rec.actors)[:, 0]))
-    frames_top, frames_bottom = rows[0][0], rows[1][0]
-    titles = [[f"t={t}" + (" A" if a == 1 else "") for t, a in enumerate(r[1])] for r in rows]
-    top = adversary.replace("_", " ") if ev.is_scripted(adversary) else "trained adversary"
-    return figures.save_filmstrip_figure(frames_top, frames_bottom, path, top_label=top,
-                                        panel_titles=(titles[0], titles[1]))
-
-
 def write_report(out: Path, rows: list[dict], *, xi: int, runs: Path, adversary: Any, meta: dict,
                  descriptions: dict[str, str], perturb_every: int | None = None) -> Path:
-    """Both Table 1 forms, figures, claims, results.json, meta.json and index.md for curve rows, into ``out``."""
+    """Both Table 1 forms, Table 1 beside the paper's, figures (Fig. 6 by :mod:`rararl_jax.filmstrip`'s rule),
+    claims, the variance-risk analysis (:mod:`rararl_jax.risk`, main pass only), results.json, meta.json and
+    index.md for curve rows, into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     report.save_rows(rows, out / "curves.jsonl")
     learned = [r for r in rows if r["config"] != ev.REFERENCE_DRIVER]
@@ -238,13 +345,20 @@ def write_report(out: Path, rows: list[dict], *, xi: int, runs: Path, adversary:
                                 xi=xi, condition="adversarial")
     if td:
         figs["td_credit"] = str(td)
-    figs["filmstrip"] = filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png", perturb_every=perturb_every)
+    strip = filmstrip.paper_filmstrip(runs / "bsdqn", adversary, out / "filmstrip.png", perturb_every=perturb_every)
+    figs["filmstrip"] = strip["path"]
     claims = summarize_claims(learned)
     powered = power.powered_table(rows)
-    (out / "meta.json").write_text(json.dumps(meta, indent=2))
+    pages = {"Table 1 beside the paper's": report.write_paper_comparison(rows, out, powered=powered,
+                                  note=f"Scale `{meta['scale']}`, {meta['seeds']} seeds; adversary: "
+                                       f"{ev.describe_adversary(adversary, ADV_SOURCE)}.")}
+    if perturb_every is None:  # the main pass: the paper's mechanism, tested on the same final snapshots
+        pages["Does the ensemble's variance see the risk?"] = risk.write_risk_report(out, runs)
+    film = {k: strip[k] for k in ("episode", "share", "crash_step", "rule", "caption")}
+    (out / "meta.json").write_text(json.dumps({**meta, "filmstrip": film}, indent=2))
     results.write_results_json(out, powered=powered, claims=claims, meta=meta, descriptions=descriptions)
     return Path(results.write_index(out, table=report.table1(rows), claims=claims, figures=figs, meta=meta,
-                                    powered=powered, descriptions=descriptions))
+                                    powered=powered, descriptions=descriptions, pages=pages))
 
 
 def commit() -> str:
@@ -272,15 +386,20 @@ def machine() -> str:
 
 
 def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),
-              stress_every: int | None = None, log: Callable[[str], None] = print) -> Path | None:
+              stress_every: int | None = None, log: Callable[[str], None] = print,
+              cpu_devices: int | None = None) -> Path | None:
     """Run (or resume) the whole pipeline; returns the path of ``index.md`` (None if training was interrupted).
 
     With ``stress_every`` the same trained models are also evaluated with one
     perturbation after every ``stress_every`` protagonist actions (a denser
     attack than the paper's 10, clearly labelled) into ``OUT/stress-K/``.
+    ``cpu_devices``: the ``--cpu-devices`` count the seeds are sharded over (the seeds
+    a call adds must be a multiple of it).
 
     Raises:
-      ConfigError: ``stress_every`` is not a positive number (checked before anything runs).
+      ConfigError: ``stress_every`` is not a positive number (checked before anything runs),
+        or the seeds to add do not shard over ``cpu_devices``.
+      RunError: ``out`` holds runs of another config, or more seeds than ``seeds`` (:func:`plan_seeds`).
     """
     if stress_every is not None and stress_every < 1:
         raise ConfigError(f"--stress-every must be a positive number of protagonist actions; got {stress_every}")
@@ -292,7 +411,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     clock.phase("setup")
     available = reference_available(scale, overrides)
     configs = report.CONFIG_ORDER + ((REFERENCE_ATTACKER,) if available else ())
-    if not train_all(scale, seeds, out, overrides, configs, log=log, clock=clock):
+    if not train_all(scale, seeds, out, overrides, configs, log=log, clock=clock, cpu_devices=cpu_devices):
         clock.tick()
         return None
 
@@ -321,7 +440,9 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
             "machine": machine(),
             "commit": started_at,
             "scale": scale,
-            "seeds": len(source.seeds(config)),
+            "network": build.describe_network(config.protagonist, config.env.obs_type),
+            "overrides": list(overrides),
+            "seeds": sum(len(r.seeds()) for r in seed_runs(runs, ADV_SOURCE)),
             "total_steps": config.train.total_steps,
             "xi": config.schedule.xi,
             "episodes": rows[0]["episodes"],

@@ -83,8 +83,9 @@ def write_index(
     meta: Mapping[str, Any],
     powered: Mapping[str, Mapping[str, Mapping[str, Any]]] | None = None,
     descriptions: Mapping[str, str] | None = None,
+    pages: Mapping[str, str] | None = None,
 ) -> str:
-    """Write ``index.md``: claims, the powered table, Table 1, figures and run metadata.
+    """Write ``index.md``: claims, the powered table, Table 1, links to more pages, figures and run metadata.
 
     Args:
       out_dir: folder of the report, created if needed; figure links are made
@@ -98,6 +99,8 @@ def write_index(
         are listed as they are.
       powered: output of :func:`rararl_jax.power.powered_table`, or None.
       descriptions: condition -> what its perturber is.
+      pages: title -> path of a further page of the report (e.g. ``paper_table1.md``,
+        ``risk.md``), linked relative to ``out_dir``.
 
     Returns:
       The path of ``index.md``.
@@ -111,6 +114,12 @@ def write_index(
     lines += [_run_line({"scale": scale, "seeds": seeds, **meta}) + ".", ""]
     lines += _claims_lines(claims)
     lines += _table_lines(table, powered, descriptions, scale, seeds)
+    if pages:
+        lines += ["## More", ""]
+        for title, p in pages.items():
+            rel = os.path.relpath(os.path.abspath(p), os.path.abspath(out_dir)).replace(os.sep, "/")
+            lines.append(f"- [{title}]({rel})")
+        lines.append("")
     lines += ["## Figures", ""]
     for caption, p in figures.items():
         rel = os.path.relpath(os.path.abspath(p), os.path.abspath(out_dir)).replace(os.sep, "/")

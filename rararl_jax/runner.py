@@ -134,12 +134,12 @@ def _seed_row(config: Config, agents: build.Agents, chunk: int, m: Any, c: Any,
 
 
 def _rows(config: Config, agents: build.Agents, chunk: int, host: tuple, seconds: float,
-          steps_per_s: float, num_seeds: int) -> list[dict[str, Any]]:
+          steps_per_s: float, num_seeds: int, first_seed: int = 0) -> list[dict[str, Any]]:
     """One metrics row per seed; ``host`` = (metrics, counters, update counts) with a leading seed axis."""
     rows = []
     for s in range(num_seeds):
         m, c, updates = jax.tree.map(lambda x: np.asarray(x)[s], host)
-        rows.append({"seed": config.seed + s, "wall_seconds": round(seconds, 3),
+        rows.append({"seed": config.seed + first_seed + s, "wall_seconds": round(seconds, 3),
                      "steps_per_s": round(steps_per_s, 1), **_seed_row(config, agents, chunk, m, c, updates)})
     return rows
 
@@ -168,6 +168,11 @@ RESUMABLE_KEY = "train.total_steps"
 
 def _saved_num_seeds(run: RunDir, saved: Config) -> int:
     return int(run.info().get("num_seeds", len(run.seeds(saved))))
+
+
+def _saved_first_seed(run: RunDir) -> int:
+    """The sweep index of a run's first seed (run.json's ``first_seed``; 0 for runs written before it existed)."""
+    return int(run.info().get("first_seed", 0))
 
 
 def resume_changes(out_dir: str | Path, *, name: str | None = None, scale: str | None = None,
@@ -215,8 +220,8 @@ def _extended(saved: Config, total_steps: int) -> Config:
 
 
 def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int | None,
-          total_steps: int | None) -> tuple[Config, int]:
-    """Check the run directory for a fresh run or a resume; the config and seed count to run."""
+          total_steps: int | None, first_seed: int | None = None) -> tuple[Config, int, int]:
+    """Check the run directory for a fresh run or a resume; the config, seed count and first seed index to run."""
     if resume:
         if not run.is_run():
             raise RunError(f"cannot resume: {run.path} has no config.yaml (not a run directory)")
@@ -227,7 +232,11 @@ def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int | Non
         if num_seeds is not None and num_seeds != kept:
             raise RunError(f"cannot resume with {num_seeds} seed(s): {run.path} is a run of {kept}, "
                            "and the seeds cannot change on resume")
-        config, num_seeds = saved, kept
+        first = _saved_first_seed(run)
+        if first_seed is not None and first_seed != first:
+            raise RunError(f"cannot resume with first seed index {first_seed}: {run.path} starts at seed index "
+                           f"{first}, and the seeds cannot change on resume")
+        config, num_seeds, first_seed = saved, kept, first
         if total_steps is not None:
             config = _extended(saved, total_steps)
     else:
@@ -238,10 +247,13 @@ def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int | Non
         if run.has_checkpoints():
             raise RunError(f"{run.path} already holds checkpoints; pass --resume or choose another --out")
         num_seeds = 1 if num_seeds is None else num_seeds
+        first_seed = 0 if first_seed is None else first_seed
     run.check_writable()
     if num_seeds < 1:
         raise ConfigError(f"--seeds must be >= 1; got {num_seeds}")
-    return config, num_seeds
+    if first_seed < 0:
+        raise ConfigError(f"the first seed index must be >= 0; got {first_seed}")
+    return config, num_seeds, first_seed
 
 
 def _in_thread(fn: Callable[[], Any]) -> Any:
@@ -280,13 +292,14 @@ def chunk_fingerprint(config: Config, num_seeds: int) -> str:
     return program_fingerprint("train_chunk", fields, int(num_seeds), len(jax.devices()))
 
 
-def _seeds_text(config: Config, num_seeds: int) -> str:
-    first, last = config.seed, config.seed + num_seeds - 1
+def _seeds_text(config: Config, num_seeds: int, first_seed: int = 0) -> str:
+    first = config.seed + first_seed
+    last = first + num_seeds - 1
     return f"1 seed ({first})" if num_seeds == 1 else f"{num_seeds} seeds ({first}-{last})"
 
 
 def startup_line(config: Config, run_path: Path, num_seeds: int, *, resume: bool, cache: Path | None,
-                 cached: bool) -> str:
+                 cached: bool, first_seed: int = 0) -> str:
     """The line :func:`run` prints before anything compiles: what trains where, and what the compile will be.
 
     Args:
@@ -296,6 +309,7 @@ def startup_line(config: Config, run_path: Path, num_seeds: int, *, resume: bool
       resume: whether the run continues from its last checkpoint.
       cache: JAX's persistent cache folder (None: there is none).
       cached: whether ``train_chunk`` is expected to load from ``cache`` (:func:`program_cached`).
+      first_seed: the sweep index of the first seed (a continued sweep, see :func:`run`).
     """
     per_chunk = config.chunk_iters * config.env.num_envs
     steps = f"{final_step(config):,} env steps ({config.num_chunks} chunks of {per_chunk:,})"
@@ -308,8 +322,8 @@ def startup_line(config: Config, run_path: Path, num_seeds: int, *, resume: bool
         compiling = f"loading it from the persistent cache in {cache}"
     else:
         compiling = f"a fresh compile, which can take minutes; cached afterwards in {cache}"
-    return (f"[{config.name}] scale {config.scale} | {_seeds_text(config, num_seeds)} | {config.env.num_envs} envs | "
-            f"{steps}{xi} | {len(devices)} {devices[0].platform} device(s) | {where} | "
+    return (f"[{config.name}] scale {config.scale} | {_seeds_text(config, num_seeds, first_seed)} | "
+            f"{config.env.num_envs} envs | {steps}{xi} | {len(devices)} {devices[0].platform} device(s) | {where} | "
             f"compiling train_chunk: {compiling} ...")
 
 
@@ -330,17 +344,17 @@ def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, shar
 
 
 def _start(config: Config, run: RunDir, fns: Any, num_seeds: int, resume: bool, hparams: Any,
-           checkpointer: Any, log: Callable[[str], None]) -> tuple[Any, int, bool]:
+           checkpointer: Any, log: Callable[[str], None], first_seed: int = 0) -> tuple[Any, int, bool]:
     """The first state: fresh (and the run directory created), or restored; its chunk; sharded or not."""
     init_v, _ = sweep.vmap_seeds(fns.init, fns.train_chunk)
     sharding = sweep.seed_sharding(num_seeds)
-    keys = sweep.shard(sweep.seed_keys(config.seed, num_seeds), sharding)
+    keys = sweep.shard(sweep.seed_keys(config.seed, num_seeds, first_seed), sharding)
     state = init_v(keys) if hparams is None else init_v(keys, sweep.shard(hparams, sharding))
     state = sweep.shard(state, sharding)
     if not resume:
         run.create(config, {
-            "config": config.name, "scale": config.scale, "num_seeds": num_seeds,
-            "seeds": [config.seed + i for i in range(num_seeds)],
+            "config": config.name, "scale": config.scale, "num_seeds": num_seeds, "first_seed": first_seed,
+            "seeds": [config.seed + first_seed + i for i in range(num_seeds)],
             "devices": [str(d) for d in jax.devices()],
             "sharded": sharding is not None,
         }, state.hparams)
@@ -377,6 +391,7 @@ def run(
     log: Callable[[str], None] = _print,
     max_chunks: int | None = None,
     hparams: Any = None,
+    first_seed: int | None = None,
 ) -> RunResult:
     """Train ``config`` for ``num_seeds`` vmapped seeds into ``out_dir``.
 
@@ -384,8 +399,8 @@ def run(
       config: the run's config; with ``resume`` it may be None (read from
         ``out_dir/config.yaml``) and must otherwise equal the saved one.
       out_dir: run directory (created).
-      num_seeds: seeds ``config.seed .. config.seed + num_seeds - 1``, vmapped
-        (default 1; with ``resume``: the saved run's, which a given value must equal).
+      num_seeds: seeds ``config.seed + first_seed .. config.seed + first_seed + num_seeds - 1``,
+        vmapped (default 1; with ``resume``: the saved run's, which a given value must equal).
       resume: continue from the latest complete checkpoint in ``out_dir``. A
         run that is already complete is restored and returned without
         compiling or training (``RunResult.complete``).
@@ -398,20 +413,26 @@ def run(
         notebooks; the run can be resumed later).
       hparams: optional ``{name: AgentHParams}`` with leaves of leading axis
         ``num_seeds`` (a vmapped hyperparameter sweep; saved in hparams.json).
+      first_seed: the sweep index of the run's first seed (default 0; with ``resume``:
+        the saved run's). A run of ``num_seeds`` from index ``f`` trains seeds
+        ``config.seed + f ..`` with exactly the keys (:func:`rararl_jax.sweep.seed_keys`)
+        they have in one sweep of ``f + num_seeds`` seeds: how ``reproduce`` adds
+        seeds to a finished sweep.
 
     Raises:
       RunError, ConfigError, CheckpointError: one-line descriptions.
     """
     run_dir = RunDir(out_dir)
-    config, num_seeds = _open(config, run_dir, resume, num_seeds, total_steps)
+    config, num_seeds, first_seed = _open(config, run_dir, resume, num_seeds, total_steps, first_seed)
     cache = enable_compilation_cache()
     fingerprint = chunk_fingerprint(config, num_seeds)
     if not (resume and final_step(config) in run_dir.checkpoint_steps()):  # else: complete, nothing compiles
         log(startup_line(config, run_dir.path, num_seeds, resume=resume, cache=cache,
-                         cached=program_cached(cache, fingerprint)))
+                         cached=program_cached(cache, fingerprint), first_seed=first_seed))
     fns = make_train(config)
     checkpointer = run_dir.checkpointer(config.train.keep_checkpoints)
-    state, start_chunk, sharded = _start(config, run_dir, fns, num_seeds, resume, hparams, checkpointer, log)
+    state, start_chunk, sharded = _start(config, run_dir, fns, num_seeds, resume, hparams, checkpointer, log,
+                                         first_seed)
     if total_steps is not None:
         run_dir.update_config(config)
     if start_chunk >= config.num_chunks:
@@ -429,13 +450,14 @@ def run(
     purge = start_chunk * config.chunk_iters * config.env.num_envs + 1 if resume else None
     with tblog.EventLog(run_dir.tensorboard, purge_step=purge) as events:
         state, chunk, all_rows, interrupted = _train_chunks(config, run_dir, fns, compiled, state, start_chunk,
-                                                            num_seeds, checkpointer, max_chunks, log, events)
+                                                            num_seeds, checkpointer, max_chunks, log, events,
+                                                            first_seed)
     checkpointer.close()
     return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
 
 
 def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds, checkpointer, max_chunks, log,
-                  events):
+                  events, first_seed=0):
     """The chunk loop of :func:`run`: train, log, write metrics (metrics.jsonl and TensorBoard ``events``)
     and checkpoints; stop on Ctrl-C.
 
@@ -452,7 +474,7 @@ def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds,
             times.append(time.perf_counter() - t)
             chunk += 1
             sps = config.chunk_iters * config.env.num_envs * num_seeds / times[-1]
-            rows = _rows(config, fns.agents, chunk, host, times[-1], sps, num_seeds)
+            rows = _rows(config, fns.agents, chunk, host, times[-1], sps, num_seeds, first_seed)
             run_dir.append_metrics(rows)
             events.write(rows)
             all_rows.extend(rows)

@@ -19,14 +19,17 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from rararl_jax._xla import jit
 
 
-def seed_keys(seed: int, num_seeds: int) -> jax.Array:
+def seed_keys(seed: int, num_seeds: int, first: int = 0) -> jax.Array:
     """One typed key per seed: seed ``i`` of a sweep is ``fold_in(key(seed), i)``.
 
     Folding in the index (rather than splitting) keeps seed ``i`` the same
     whatever the sweep size, and never lets two seeds share an initialisation.
+    ``first``: the index of the first seed, so that a sweep continued with more
+    seeds (seeds ``first .. first + num_seeds - 1``) draws exactly the keys those
+    seeds have in one sweep of ``first + num_seeds``.
     """
     base = jax.random.key(seed)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(num_seeds, dtype=np.uint32))
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(np.arange(first, first + num_seeds, dtype=np.uint32))
 
 
 def use_cpu_devices(count: int) -> None:

@@ -136,10 +136,11 @@ def test_meta_records_the_commit_the_reproduction_started_from(smoke_results, mo
     assert "the checkout moved to bbbb while this reproduction ran" in meta["notes"]
 
 def test_a_reproduction_folder_of_another_scale_is_refused(smoke_results, tmp_path):
+    """(More seeds than a folder holds are added to it, not refused: tests/test_reproduce_seeds.py.)"""
     out = tmp_path / "r"
     shutil.copytree(smoke_results / "runs" / "dqn", out / "runs" / "dqn")
     assert reproduce_main(["--scale", "cpu", "--seeds", "1", "--out", str(out)]) == 2
-    assert reproduce_main(["--scale", "smoke", "--seeds", "2", "--out", str(out)]) == 2
+    assert reproduce_main(["--scale", "smoke", "--seeds", "2", "--out", str(out), "--set", "train.batch_size=4"]) == 2
     assert _listing(out / "runs" / "dqn") == _listing(smoke_results / "runs" / "dqn")
 
 
