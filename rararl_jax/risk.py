@@ -12,10 +12,11 @@ seed s, condition ``own adversary``):
   ``Var_k Q(s_t, a_t)`` (1/k, eq. 5), at its own turns;
 * **label** at horizon h: a catastrophe (a step whose catastrophe reward is
   < 0) among steps ``t, t+1, ..., t+h-1`` (step t's catastrophe is the outcome
-  of the action at t). Left out: a step right after a catastrophe step (the car
-  is at the wall already: the AUC is about seeing a crash coming, not being in
-  one), and a step whose window runs past its episode's end (``t + h > length``)
-  without a catastrophe in it (its label is unknown; an episode that a crash
+  of the action at t). Left out: the :data:`AFTERMATH` = 10 steps after each
+  catastrophe step (the car is at the wall, or bouncing off it, already: the
+  AUC is about seeing a crash coming, not being in one), and a step whose
+  window runs past its episode's end (``t + h > length``) without a
+  catastrophe in it (its label is unknown; an episode that a crash
   ends keeps the steps before the crash);
 * **AUC**: the ROC AUC of the score for the label, i.e. the Mann-Whitney
   probability that a positive step's variance is above a negative step's, ties
@@ -135,6 +136,9 @@ def roc_auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
     return float(u / (n_pos * n_neg))
 
 
+#: Steps after a catastrophe step that are left out of the AUC (the car is still at or off the wall).
+AFTERMATH = 10
+
 def catastrophe_within(catastrophe: Any, horizon: int, length: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Labels of a catastrophe within the next ``horizon`` steps, and where they are defined.
 
@@ -146,8 +150,9 @@ def catastrophe_within(catastrophe: Any, horizon: int, length: Any = None) -> tu
     Returns:
       ``(labels, valid)``, bool [T, ...]: ``labels[t]`` = any catastrophe in steps
       ``t .. t+h-1``; ``valid[t]``: the label is known (the window ends inside the
-      episode, ``t + h <= length``, or holds a catastrophe) and step t - 1 was not
-      a catastrophe (the car is not at the wall already).
+      episode, ``t + h <= length``, or holds a catastrophe) and none of the
+      :data:`AFTERMATH` steps before t was a catastrophe (the car is not at the
+      wall, or bouncing off it, already).
     """
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
@@ -158,8 +163,9 @@ def catastrophe_within(catastrophe: Any, horizon: int, length: Any = None) -> tu
     labels = (cs[np.minimum(steps + horizon, t)] - cs[:t]) > 0
     length = np.full(c.shape[1:], t) if length is None else np.asarray(length)
     whole = steps.reshape(t, *([1] * (c.ndim - 1))) + horizon <= length[None]
-    at_wall = np.concatenate([np.zeros((1, *c.shape[1:]), bool), c[:-1]], axis=0)
-    return labels, (whole | labels) & ~at_wall
+    # a catastrophe among the AFTERMATH steps before t: the car is at the wall, or bouncing off it
+    recent = cs[:t] - cs[np.maximum(steps - AFTERMATH, 0)] > 0
+    return labels, (whole | labels) & ~recent
 
 
 def seed_aucs(trace: Trace, agent_id: int, horizon: int) -> tuple[list[float], list[float]]:
@@ -487,8 +493,8 @@ the same run, scored on the adversary's turns.
 
 **Label** at horizon h ∈ {{{horizons}}}: step t is positive when a catastrophe (a step with catastrophe
 reward < 0: damage or stuck) happens at one of the steps t, t+1, …, t+h−1 (step t's catastrophe is the
-outcome of the action at t). Left out: steps right after a catastrophe step (the car is at the wall
-already: the question is whether the variance sees a crash coming, not whether it is high in one), and
+outcome of the action at t). Left out: the 10 steps after each catastrophe step (the car is at the wall,
+or bouncing off it, already: the question is whether the variance sees a crash coming, not whether it is high in one), and
 steps whose window runs past the end of their episode (t + h > episode length) with no catastrophe in it
 (label unknown; an episode that a crash ends keeps the steps before the crash).
 

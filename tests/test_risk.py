@@ -44,18 +44,24 @@ def test_auc_equals_the_pair_count_with_ties():
 def test_catastrophe_within_the_next_h_steps():
     labels, valid = risk.catastrophe_within([0, 0, 1, 0, 0, 0], 2)
     np.testing.assert_array_equal(labels, [0, 1, 1, 0, 0, 0])  # steps t, t+1
-    np.testing.assert_array_equal(valid, [1, 1, 1, 0, 1, 0])  # t = 3 is at the wall; t = 5: t + 2 > 6
+    np.testing.assert_array_equal(valid, [1, 1, 1, 0, 0, 0])  # t = 3, 4 after the catastrophe; t = 5 too
     labels, _ = risk.catastrophe_within([0, 0, 1, 0, 0, 0], 1)
     np.testing.assert_array_equal(labels, [0, 0, 1, 0, 0, 0])  # h = 1: the step itself
     cat = np.array([[0, 1], [0, 0], [0, 0], [1, 0], [0, 0]])  # [T=5, E=2]
     labels, valid = risk.catastrophe_within(cat, 3, length=np.array([5, 3]))
     np.testing.assert_array_equal(labels[:, 0], [0, 1, 1, 1, 0])
     np.testing.assert_array_equal(labels[:, 1], [1, 0, 0, 0, 0])
-    np.testing.assert_array_equal(valid[:, 0], [1, 1, 1, 1, 0])  # t = 3 runs past the end but holds the crash; t = 4 at the wall
-    np.testing.assert_array_equal(valid[:, 1], [1, 0, 0, 0, 0])  # t = 1 at the wall; t = 2 runs past, no crash
+    np.testing.assert_array_equal(valid[:, 0], [1, 1, 1, 1, 0])  # t = 3 runs past the end but holds the crash; t = 4 after it
+    np.testing.assert_array_equal(valid[:, 1], [1, 0, 0, 0, 0])  # t >= 1 after the catastrophe
     labels, valid = risk.catastrophe_within([0, 0, 0, 1, 1], 2, length=np.array(5))  # a crash ends it
     np.testing.assert_array_equal(labels, [0, 0, 1, 1, 1])
     np.testing.assert_array_equal(valid, [1, 1, 1, 1, 0])
+    c = np.zeros(20)
+    c[[2, 18]] = 1  # a crash, a recovery, a second crash
+    labels, valid = risk.catastrophe_within(c, 2)
+    assert risk.AFTERMATH == 10
+    assert not valid[3:13].any() and valid[13:19].all() and not valid[19]  # 10 steps after each catastrophe
+    assert labels[17] and labels[18] and not labels[16]  # the second crash is seen coming again
     with pytest.raises(ValueError, match="horizon"):
         risk.catastrophe_within(cat, 0)
 
@@ -66,9 +72,9 @@ def test_seed_aucs_score_only_the_agents_own_labelled_turns():
     cat = np.array([[[0], [0], [1], [0], [0], [0]]], bool)
     alive = np.ones_like(cat)
     aucs, shares = risk.seed_aucs(risk.Trace(who, var, cat, alive), 0, 2)
-    # protagonist turns with known labels: t = 0, 1, 4 (t = 2 is the adversary's, t = 3 is right after the
-    # catastrophe, t = 5 runs past the end); positive only t = 1 (catastrophe at 2), its 0.9 above every negative
-    assert aucs == [1.0] and shares == [pytest.approx(1 / 3)]
+    # protagonist turns with known labels: t = 0, 1 (t = 2 is the adversary's, t >= 3 follow the catastrophe);
+    # positive only t = 1 (catastrophe at 2), its 0.9 above the negative's 0.1
+    assert aucs == [1.0] and shares == [0.5]
 
 
 def _result(per_seed, note=""):

@@ -10,10 +10,12 @@ protagonist:                # the torso that keeps a learned driver off the wall
   mlp_features: [128, 128]  # (docs/learning_paper_state.md: [64] + 64 and [128, 128] + 256 were
   hidden: 128               # measured beside it); ~2x slower than [64] + 64 (docs/performance.md)
   layer_norm: true          # LayerNorm before each ReLU: halves the unperturbed catastrophe reward
+  dueling: true             # heads as V + A - mean A: no more one-snapshot collapses (docs/learning_paper_state.md)
 adversary:
   mlp_features: [128, 128]
   hidden: 128
   layer_norm: true
+  dueling: true
 schedule:
   xi: 550000
 train:
