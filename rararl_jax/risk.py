@@ -74,12 +74,16 @@ class Trace(NamedTuple):
         (NaN at a random perturber's turns).
       catastrophe: bool [S, T, E], step t's catastrophe reward < 0 (False after the episode ended).
       alive: bool [S, T, E], step t belongs to the episode.
+      offset: float32 [S, T, E], the car's distance from the centre line over the
+        wall's (``|p| / wall_offset``) in the state step t acts on: the trivial
+        predictor the variance is compared with (None when not recorded).
     """
 
     who: np.ndarray
     var: np.ndarray
     catastrophe: np.ndarray
     alive: np.ndarray
+    offset: np.ndarray | None = None
 
     @property
     def length(self) -> np.ndarray:
@@ -136,6 +140,8 @@ def roc_auc(scores: Sequence[float], labels: Sequence[bool]) -> float:
     return float(u / (n_pos * n_neg))
 
 
+#: The trivial predictor's name in :attr:`RiskAnalysis.baselines`: the car's distance from the centre line.
+BASELINE_AGENT = "|offset|"
 #: Steps after a catastrophe step that are left out of the AUC (the car is still at or off the wall).
 AFTERMATH = 10
 
@@ -224,7 +230,8 @@ def _program(env: Any, protagonist: ev.Side, perturber: ev.Side | None, episodes
                 other = lambda: jnp.full((episodes,), jnp.nan, jnp.float32)  # noqa: E731
             var = jax.lax.cond(step.who == schedule.PROTAGONIST, own, other)
             cat = (step.state.metrics["catastrophe"] < 0) & (alive > 0)
-            out = (step.who, var.astype(jnp.float32), cat, alive > 0)
+            off = jnp.abs(st.pipeline_state.offset) / env.track.wall_offset
+            out = (step.who, var.astype(jnp.float32), cat, alive > 0, off.astype(jnp.float32))
             return (step.state, alive * (1.0 - step.state.done), k), out
 
         carry0 = (state, jnp.ones((episodes,), jnp.float32), keys[0])
@@ -260,10 +267,10 @@ def record_episodes(config: Any, prot_params: Any, prot_lambda: Any, adversary: 
         adv_params, adv_lambda = adversary.params, np.asarray(adversary.risk_lambda, np.float32)
     fn = _program(env, ev.Side.learner(config, "protagonist"), pert, episodes, max_steps, perturb_every,
                   adv_per_seed)
-    who, var, cat, alive = jax.device_get(fn(prot_params, np.asarray(prot_lambda, np.float32), adv_params,
-                                             adv_lambda, ev.start_keys(env, episodes),
-                                             jax.random.key(ev.EVAL_SEED)))
-    return Trace(np.asarray(who), np.asarray(var), np.asarray(cat, bool), np.asarray(alive, bool))
+    who, var, cat, alive, off = jax.device_get(fn(prot_params, np.asarray(prot_lambda, np.float32), adv_params,
+                                                  adv_lambda, ev.start_keys(env, episodes),
+                                                  jax.random.key(ev.EVAL_SEED)))
+    return Trace(np.asarray(who), np.asarray(var), np.asarray(cat, bool), np.asarray(alive, bool), np.asarray(off))
 
 
 # --- every config -------------------------------------------------------------------------------
@@ -275,6 +282,7 @@ class RiskAnalysis(NamedTuple):
     seeds: dict  # {config: [seed, ...]}
     settings: dict
     notes: list
+    baselines: list = []  # AUCResults of the trivial predictor (agent BASELINE_AGENT), protagonist turns
 
 
 def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int | None = None,
@@ -288,7 +296,7 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
         adversary = ev.final_adversary(runs_dir / ADV_SOURCE)
     else:
         notes.append(f"no `{ADV_SOURCE}` run in {runs_dir}: no `adversarial` condition")
-    results, traces, seeds_of, settings = [], {}, {}, {}
+    results, baselines, traces, seeds_of, settings = [], [], {}, {}, {}
     for name in configs:
         run = RunDir(runs_dir / name)
         if not run.is_run() or not run.snapshot_list():
@@ -315,6 +323,8 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
             for h in horizons:
                 aucs, shares = seed_aucs(trace, schedule.PROTAGONIST, h)
                 results.append(summarize(name, "protagonist", condition, h, seeds, aucs, shares, note))
+                aucs, shares = seed_aucs(trace._replace(var=trace.offset), schedule.PROTAGONIST, h)
+                baselines.append(summarize(name, BASELINE_AGENT, condition, h, seeds, aucs, shares))
         if name in ADV_CONFIGS and config.learns_adversary:
             own = ev.TrainedAgent(config, snap["adversary"], hp["adversary"].risk_lambda, f"{name} adversary")
             trace = record_episodes(config, prot_params, prot_lam, own, adv_per_seed=True, **kw)
@@ -324,7 +334,7 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
                 results.append(summarize(name, "adversary", OWN, h, seeds, aucs, shares, adv_note))
         log(f"[risk] {name}: {len(seeds)} seed(s) scored")
     settings["adversary"] = None if adversary is None else adversary.source
-    return RiskAnalysis(results, traces, seeds_of, settings, notes)
+    return RiskAnalysis(results, traces, seeds_of, settings, notes, baselines)
 
 
 # --- verdicts -----------------------------------------------------------------------------------
@@ -509,6 +519,11 @@ up to 6 seeds).
 0.5), with at least 2 seeds. *Risk-averse vs bsdqn*: the per-seed difference AUC(risk-averse) − AUC(bsdqn)
 over the seeds both have (same seed number, same episodes), mean with its paired bootstrap interval
 (`stats.paired_difference`); *higher* when the interval lies above 0, *lower* below, else no clear difference.
+
+**A trivial predictor beside it.** A high AUC alone may only say that the car is visibly in trouble before
+a crash. So the same AUC is computed, on the same steps and labels, for the car's distance from the centre
+line (|p| over the wall's offset, in the state the protagonist acts on), and the variance's AUC is compared
+with it per seed as above (*higher*: the variance tells more about a coming crash than where the car is).
 """
 
 
@@ -539,6 +554,16 @@ def risk_markdown(analysis: RiskAnalysis, figures: Mapping[str, str], horizons: 
               "| config | " + " | ".join(LABELS[c] for c in conds) + " |", "|---|" + "---|" * len(conds)]
     lines += [f"| {c} | " + " | ".join(" · ".join(_share(_find(res, c, "protagonist", k, h)) for h in horizons)
                                        for k in conds) + " |" for c in configs]
+    base = analysis.baselines
+    if base:
+        lines += ["", "### A trivial predictor beside it", "",
+                  "The same AUC, the same steps and labels, with the car's distance from the centre line "
+                  "(|p| over the wall's offset, in the state the protagonist acts on) as the score instead "
+                  "of the variance: what the position alone says about a coming crash "
+                  + " · ".join(f"h = {h}" for h in horizons) + ":", "",
+                  "| config | " + " | ".join(LABELS[c] for c in conds) + " |", "|---|" + "---|" * len(conds)]
+        lines += [f"| {c} | " + " | ".join(" · ".join(_cell(_find(base, c, BASELINE_AGENT, k, h)) for h in horizons)
+                                           for k in conds) + " |" for c in configs]
     adv = [c for c in ADV_CONFIGS if any(r.config == c and r.agent == "adversary" for r in res)]
     lines += ["", "## The adversary's variance", ""]
     if adv:
@@ -571,6 +596,13 @@ def risk_markdown(analysis: RiskAnalysis, figures: Mapping[str, str], horizons: 
                 verdict = chance_verdict(r)
                 lines.append(f"- {r.config}, {r.agent}, {LABELS[r.condition]}: {verdict}"
                              + ("." if r.note or r.interval is None else f" ({_cell(r)})."))
+        against = [paired_verdict(r, b)[0] for r in res if r.horizon == h and r.agent == "protagonist"
+                   and not r.note for b in [_find(analysis.baselines, r.config, BASELINE_AGENT, r.condition, h)]
+                   if b is not None]
+        if against:
+            lines.append(f"- Against the trivial predictor (|offset|, same steps, paired over seeds): the variance's "
+                         f"AUC is higher in {against.count('higher')}, lower in {against.count('lower')} of "
+                         f"{len(against)} protagonist cells.")
         compared = []
         for cfg in RISK_AVERSE_CONFIGS:
             for cond in conds:
@@ -622,7 +654,8 @@ def write_risk_report(results_dir: str | Path, runs_dir: str | Path | None = Non
     (results_dir / "risk.json").write_text(json.dumps(
         {"settings": analysis.settings, "runs": str(runs_dir), "notes": analysis.notes,
          "horizons": list(horizons), "episode_figure": figs.get("episode_index"),
-         "results": [_json(r) for r in analysis.results]}, indent=1))
+         "results": [_json(r) for r in analysis.results],
+         "baselines": [_json(r) for r in analysis.baselines]}, indent=1))
     path = results_dir / "risk.md"
     path.write_text(risk_markdown(analysis, figs, horizons, str(runs_dir)))
     log(f"wrote {path}")

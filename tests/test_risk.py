@@ -131,6 +131,8 @@ def test_recorded_episodes_are_the_evaluations(smoke_runs):
         trace = risk.record_episodes(config, params, lam, pert, episodes=EPISODES)
         assert trace.var.shape == (len(run.seeds(config)), config.eval.max_steps, EPISODES)
         assert np.isfinite(trace.var[trace.alive]).all() and (trace.var[trace.alive] >= 0).all()
+        assert trace.offset.shape == trace.var.shape  # |p| / wall offset: 0 on the centre line, ~1 at a wall
+        assert (trace.offset[trace.alive] >= 0).all() and (trace.offset[trace.alive] < 1.5).all()
         for s, want in enumerate(evaluator.evaluate(params, condition, lam)):
             assert trace.length[s].mean() == pytest.approx(want["length"]), condition
             assert trace.catastrophe[s].any(axis=0).mean() == pytest.approx(want["crashed"]), condition
@@ -142,7 +144,8 @@ def test_risk_report_on_smoke_runs(smoke_runs, tmp_path):
     assert risk_main([str(out), "--runs", str(smoke_runs), "--episodes", str(EPISODES)]) == 0
     text = (out / "risk.md").read_text()
     for part in ("## Method", "ties", "bootstrap", "## The protagonist's variance", "## The adversary's variance",
-                 "risk_episode.png", "risk_auc.png", "## What the numbers say", "bsdqnadvriskaverse vs bsdqn"):
+                 "risk_episode.png", "risk_auc.png", "## What the numbers say", "bsdqnadvriskaverse vs bsdqn",
+                 "A trivial predictor beside it", "Against the trivial predictor"):
         assert part in text, part
     dqn_rows = [line for line in text.splitlines() if line.startswith("| dqn |")]
     assert dqn_rows and risk.NO_VARIANCE in dqn_rows[0] and "0.5" not in dqn_rows[0]
@@ -161,3 +164,6 @@ def test_risk_report_on_smoke_runs(smoke_runs, tmp_path):
         for v in [r["mean"], r["lo"], r["hi"], *r["per_seed"].values()]:
             assert v is None or 0.0 <= v <= 1.0, r
     assert any(r["mean"] is not None for r in rows), "no AUC defined at all"
+    base = saved["baselines"]  # the |offset| predictor: every config, dqn included (it needs no variance)
+    assert {(r["config"], r["agent"]) for r in base} == {(c, risk.BASELINE_AGENT) for c in risk.CONFIGS}
+    assert all(v is None or 0.0 <= v <= 1.0 for r in base for v in r["per_seed"].values())
