@@ -253,15 +253,19 @@ def observation_check(tracks: Sequence[str] = ("michigan", "oval", "road"), *, e
     """Does the state observation show the road far enough ahead to brake? (issue #20)
 
     On each track, the limit driver that reads the track (``scripted_driver``), the same driver
-    seeing only the state observation (``observed_driver``), and that one with its look-ahead cut
-    to :data:`OLD_LOOKAHEAD_M`, unperturbed on the same episodes.
+    seeing only the state observation (``observed_driver``), that one with its look-ahead cut
+    to :data:`OLD_LOOKAHEAD_M`, and that one reading the observed slippery patch too
+    (``reads_patch``: it plans each bend with the grip the patch leaves), unperturbed on the
+    same episodes.
 
     Returns:
       One dict per (track, driver): ``track``, ``driver``, ``total_progress``, ``catastrophe``, ``crash_share``.
     """
     drivers = {"reads the track": scripted.scripted_driver, "sees the observation": scripted.observed_driver,
                f"sees the observation, {OLD_LOOKAHEAD_M:g} m": lambda k, es, e: scripted.observed_driver(
-                   k, es, e, lookahead=OLD_LOOKAHEAD_M)}
+                   k, es, e, lookahead=OLD_LOOKAHEAD_M),
+               "sees the observation, reads the slippery patch": lambda k, es, e: scripted.observed_driver(
+                   k, es, e, reads_patch=True)}
     out = []
     for track in tracks:
         env = make_env(track, obs_type="state", max_steps=max_steps)

@@ -60,7 +60,7 @@ def test_frame_ring_length_per_agent_capacity():
 
 
 def test_memory_of_the_presets_per_seed():
-    """docs/architecture.md quotes these: state (paper_state, 28 floats) ~132 MB per seed with every transition of
+    """docs/architecture.md quotes these: state (paper_state, 34 floats) ~159 MB per seed with every transition of
     both agents; pixels (paper) capped at 400k frames, 8.5 GB per seed (24 GB uncapped)."""
     state = load_config("bsdqnadvriskaverse", "paper_state")
     shapes, total, rb = _replay_bytes(state)
@@ -68,7 +68,7 @@ def test_memory_of_the_presets_per_seed():
     frames = shapes.frames.shape[0] * shapes.frames.shape[1]
     assert shapes.frames.shape[2:] == (obs,) and rb.layout.capacity == 100_000 and rb.layout.agents == (0, 1)
     per_frame = obs * 4 + 1  # float32 features and the `first` flag
-    assert frames * per_frame < total < frames * per_frame + 2 * 100_000 * 32 and total < 140e6
+    assert frames * per_frame < total < frames * per_frame + 2 * 100_000 * 32 and total < 165e6
     pixels = load_config("bsdqnadvriskaverse", "paper")
     assert pixels.train.frame_capacity == 400_000
     shapes, total, rb = _replay_bytes(pixels)

@@ -8,6 +8,7 @@ import pytest
 import rararl_jax  # noqa: F401
 from rararl_jax.env import EnvParams, make_env
 from rararl_jax.env import car as car_lib
+from rararl_jax.env import driving as driving_lib
 
 P = EnvParams()
 
@@ -113,6 +114,8 @@ def test_steering_servo_and_yaw_lag_move_gradually():
 
 
 def test_grip_is_drawn_per_episode_unobserved_and_exact_when_the_spread_is_zero():
+    """The episode's grip is in no observation; its slippery patch is, as the share of grip it
+    takes at ``driving.PATCH_M`` ahead (``car.patch_loss``), and nothing else sees it."""
     keys = jax.random.split(jax.random.key(0), 256)
     env = make_env("michigan", obs_type="state")
     states = jax.vmap(env.reset)(keys)
@@ -121,11 +124,23 @@ def test_grip_is_drawn_per_episode_unobserved_and_exact_when_the_spread_is_zero(
     assert grip.min() >= lo - 1e-4 and grip.max() <= hi + 1e-4 and grip.std() > 0.2 * P.grip_spread * P.grip
     patch = np.asarray(states.pipeline_state.car.patch)
     assert (patch[:, 1] >= 0).all() and (patch[:, 1] <= P.patch_depth + 1e-6).all()
-    # not observed: the observation of a state does not change with its grip
+    # the grip is not observed: the observation of a state does not change with it
     st = jax.tree.map(lambda x: x[0], states)
-    other = st.replace(pipeline_state=st.pipeline_state.replace(
-        car=st.pipeline_state.car.replace(grip=jnp.float32(3.0), patch=jnp.array([1.0, 0.5]))))
-    np.testing.assert_array_equal(env.state_observation(st.pipeline_state), env.state_observation(other.pipeline_state))
+    car0 = st.pipeline_state.car
+    no_patch = st.pipeline_state.replace(car=car0.replace(patch=jnp.array([float(car0.s) + 2000.0, 0.3])))
+    other = no_patch.replace(car=no_patch.car.replace(grip=jnp.float32(3.0)))
+    np.testing.assert_array_equal(env.state_observation(no_patch), env.state_observation(other))
+    # the patch is: 100 m ahead, 0.2 deep, it reads 0.2 * PATCH_SCALE at s + 100 m, and a
+    # cosine-squared share at the other samples; the first 28 floats do not change
+    ahead = no_patch.replace(car=car0.replace(patch=jnp.array([float(car0.s) + 100.0, 0.2])))
+    obs, base = np.asarray(env.state_observation(ahead)), np.asarray(env.state_observation(no_patch))
+    n = len(driving_lib.PATCH_M)
+    np.testing.assert_array_equal(obs[:-n], base[:-n])
+    assert (base[-n:] == 0).all()
+    d = np.asarray(driving_lib.PATCH_M) - 100.0
+    want = 0.2 * np.where(np.abs(d) < 0.5 * P.patch_length, np.cos(np.pi * d / P.patch_length) ** 2, 0.0)
+    np.testing.assert_allclose(obs[-n:], driving_lib.PATCH_SCALE * want, atol=1e-5)
+    assert obs[-n:][driving_lib.PATCH_M.index(100.0)] == pytest.approx(0.2 * driving_lib.PATCH_SCALE, abs=1e-5)
     exact = make_env("michigan", obs_type="state", params=EnvParams(grip_spread=0.0, patch_depth=0.0))
     car = jax.vmap(exact.reset)(keys).pipeline_state.car
     assert np.all(np.asarray(car.grip) == np.float32(P.grip)) and np.all(np.asarray(car.patch)[:, 1] == 0)

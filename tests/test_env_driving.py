@@ -124,7 +124,7 @@ def test_the_state_observation_looks_400_m_ahead():
     """Layout of STATE_OBS_LAYOUT; michigan's first turn (radius 250 m) starts at s = 800 m: from
     s = 460 m the look-ahead sample at 350 m shows it in full, the one at 325 m (15 m short of it)
     at 40% (the tent), and the nearer ones show nothing."""
-    assert STATE_OBS_SIZE == len(driving_lib.STATE_OBS_LAYOUT) == 28
+    assert STATE_OBS_SIZE == len(driving_lib.STATE_OBS_LAYOUT) == 34
     assert driving_lib.LOOKAHEAD_M[0] == 25.0 and driving_lib.LOOKAHEAD_M[-1] == 400.0
     env = make_env("michigan", obs_type="state")
     es = env.reset(jax.random.key(0)).pipeline_state

@@ -33,17 +33,21 @@ def test_scripted_driver_laps_michigan_at_speed_without_catastrophe_on_nominal_g
 def test_the_state_observation_sees_far_enough_to_brake():
     """A limit driver that sees only the state observation (scripted.observed_driver) drives michigan like
     the one that reads the track; with its look-ahead cut to the old observation's 100 m it cannot brake
-    in time for the turns from the back straight (docs/env.md, "Observations")."""
+    in time for the turns from the back straight (docs/env.md, "Observations"). Reading the observed
+    slippery stretch too (``reads_patch``), it crashes no more often and drives no slower."""
     env = make_env("michigan", obs_type="state", max_steps=1000)
     out = {}
     for name, policy in (("track", scripted_driver), ("observed", scripted.observed_driver),
-                         ("100 m", lambda k, es, e: scripted.observed_driver(k, es, e, lookahead=100.0))):
+                         ("100 m", lambda k, es, e: scripted.observed_driver(k, es, e, lookahead=100.0)),
+                         ("patch", lambda k, es, e: scripted.observed_driver(k, es, e, reads_patch=True))):
         m = _batch(env, policy, None, 32, 1000, seed=1)
         out[name] = (m["total_progress"].sum(1).mean(), (m["catastrophe"] < 0).any(1).mean())
     print({k: (round(float(p), 1), round(float(c), 3)) for k, (p, c) in out.items()})
     (p_track, c_track), (p_obs, c_obs), (p_short, c_short) = out["track"], out["observed"], out["100 m"]
     assert p_obs >= 0.98 * p_track and c_obs <= c_track + 0.05
     assert c_short >= c_obs + 0.25 and p_short < 0.9 * p_obs
+    p_patch, c_patch = out["patch"]
+    assert c_patch <= c_obs and p_patch >= 0.995 * p_obs
 
 
 def test_random_policy_has_catastrophes():

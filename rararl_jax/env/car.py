@@ -30,11 +30,13 @@ The car (docs/env.md, "Car model"):
   ``slip`` (the car's velocity lags its heading and it runs wide). It is only
   removed by spare grip later, so a slide takes several steps to recover and a
   crash can build up over several steps.
-* **Unobserved uncertainty**: each episode draws its grip uniformly from
-  ``grip * [1 - grip_spread, 1 + grip_spread]`` and one slippery stretch of
+* **Uncertainty**: each episode draws its grip uniformly from
+  ``grip * [1 - grip_spread, 1 + grip_spread]`` (``CarState.grip``, in no
+  observation: the tyres' grip on the day) and one slippery stretch of
   ``patch_length`` metres at a uniform place on the track, where the grip is
-  lower by up to a uniform ``[0, patch_depth]`` share (``CarState.grip`` and
-  ``CarState.patch``, in no observation). ``grip_spread = patch_depth = 0``
+  lower by up to a uniform ``[0, patch_depth]`` share (``CarState.patch``:
+  visible, like a wet stretch of road; the state observation shows how much
+  grip it takes up to 300 m ahead). ``grip_spread = patch_depth = 0``
   gives deterministic dynamics.
 * Aerodynamic drag ``drag * u^2`` acts outside the grip budget and sets the
   top speed ``sqrt(accel / drag)``, about 84 m/s.
@@ -145,7 +147,8 @@ class CarState:
       s: arc length of the car's projection on the centreline (m).
       grip: this episode's grip (m/s^2), drawn at reset, not observed.
       patch: [2] this episode's slippery patch: centre arc length (m) and
-        depth (fraction of grip lost at its centre), drawn at reset, not observed.
+        depth (fraction of grip lost at its centre), drawn at reset; the state
+        observation shows the grip it takes ahead (``car.patch_loss``).
     """
 
     xy: jnp.ndarray
@@ -159,16 +162,21 @@ class CarState:
     patch: jnp.ndarray
 
 
-def grip_at(params: EnvParams, track: track_lib.Track, car: CarState):
-    """The grip (m/s^2) under the car: the episode's grip, less in its slippery patch.
+def patch_loss(params: EnvParams, track: track_lib.Track, patch, s):
+    """Share of the grip the slippery patch takes at arc length ``s`` (any shape; m).
 
     The patch (``CarState.patch``: centre arc length, depth) lowers the grip by
     ``depth`` at its centre, with a cosine-squared profile ``patch_length`` long.
     """
-    d = track_lib.wrap_ds(track, car.s - car.patch[0])
+    d = track_lib.wrap_ds(track, s - patch[0])
     bump = jnp.where(jnp.abs(d) < 0.5 * params.patch_length,
                      jnp.cos(jnp.pi * d / jnp.maximum(params.patch_length, 1e-6)) ** 2, 0.0)
-    return car.grip * (1.0 - car.patch[1] * bump)
+    return patch[1] * bump
+
+
+def grip_at(params: EnvParams, track: track_lib.Track, car: CarState):
+    """The grip (m/s^2) under the car: the episode's grip, less in its slippery patch."""
+    return car.grip * (1.0 - patch_loss(params, track, car.patch, car.s))
 
 
 def wrap_angle(a):

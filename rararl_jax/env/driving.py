@@ -19,7 +19,7 @@ Episodes end by truncation at ``max_steps`` or by termination after
 
 Observations: ``pixels`` uint8 [84, 84, 12], the last four RGB frames oldest
 first (the first frame repeated after a reset; the stack is ``state.obs``
-itself, not duplicated in the pipeline state); ``state`` float32 [28] (layout
+itself, not duplicated in the pipeline state); ``state`` float32 [34] (layout
 in :data:`STATE_OBS_LAYOUT`).
 """
 
@@ -71,6 +71,11 @@ STUCK_LIMIT = 5
 LOOKAHEAD_M = tuple(float(d) for d in range(25, 401, int(track_lib.PEAK_WINDOW_M)))
 #: Where the state observation samples the curvature itself (m ahead): for steering.
 NEAR_M = (0.0, 10.0, 20.0)
+#: Where the state observation shows the slippery patch (m ahead): the share of grip it
+#: takes there, enough to brake for a turn inside it from the straights (docs/env.md).
+PATCH_M = (0.0, 50.0, 100.0, 150.0, 200.0, 300.0)
+#: Scale of the patch samples in the observation (a share of grip of 0.25 reads 1.0).
+PATCH_SCALE = 4.0
 STATE_OBS_LAYOUT = (
     "speed / max_speed",
     "sin(angle to road)",
@@ -82,7 +87,7 @@ STATE_OBS_LAYOUT = (
 ) + tuple(f"100 * curvature at s + {d:g} m" for d in NEAR_M) + tuple(f"100 * sharpest bend near s + {d:g} m (tent-weighted, +-{track_lib.PEAK_WINDOW_M:g} m)" for d in LOOKAHEAD_M) + (
     "left wall distance / wall offset",
     "right wall distance / wall offset",
-)
+) + tuple(f"{PATCH_SCALE:g} * share of grip the slippery patch takes at s + {d:g} m" for d in PATCH_M)
 STATE_OBS_SIZE = len(STATE_OBS_LAYOUT)
 METRIC_KEYS = (
     "reward", "total_progress", "pure_progress", "catastrophe", "damage", "stuck",
@@ -149,7 +154,7 @@ class DrivingEnv(brax_base.Env):
 
     Args:
       track: track name, one of ``TRACK_NAMES``.
-      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [28]).
+      obs_type: "pixels" (uint8 [84, 84, 12]) or "state" (float32 [34]).
       view: camera for pixels and ``render``: "first_person" or "top_down".
       max_steps: episode length limit (truncation).
       stuck_limit: consecutive stuck steps that end an episode (termination).
@@ -174,6 +179,7 @@ class DrivingEnv(brax_base.Env):
         self.params = car_lib.EnvParams() if params is None else params
         self._lookahead = jnp.asarray(LOOKAHEAD_M, jnp.float32)
         self._near = jnp.asarray(NEAR_M, jnp.float32)
+        self._patch = jnp.asarray(PATCH_M, jnp.float32)
         if obs_type == "pixels":
             _ = self.renderer  # build the world grid now, not inside the first trace
 
@@ -184,7 +190,7 @@ class DrivingEnv(brax_base.Env):
 
     @property
     def observation_size(self):
-        """(84, 84, 12) for pixels, STATE_OBS_SIZE (28) for state."""
+        """(84, 84, 12) for pixels, STATE_OBS_SIZE (34) for state."""
         if self.obs_type == "pixels":
             return (render_lib.IMAGE_SIZE, render_lib.IMAGE_SIZE, 12)
         return STATE_OBS_SIZE
@@ -204,7 +210,7 @@ class DrivingEnv(brax_base.Env):
         return self.renderer.render(view or self.view, env_state.car.xy, env_state.car.heading)
 
     def state_observation(self, es: EnvState):
-        """float32 [28] state observation (layout: STATE_OBS_LAYOUT)."""
+        """float32 [34] state observation (layout: STATE_OBS_LAYOUT)."""
         t, p = self.track, self.params
         wall = t.wall_offset
         ahead = track_lib.peak_curvature_at(t, es.car.s + self._lookahead) * 100.0
@@ -214,7 +220,8 @@ class DrivingEnv(brax_base.Env):
         ])
         near = track_lib.curvature_at(t, es.car.s + self._near) * 100.0
         walls = jnp.stack([(wall - es.offset) / wall, (wall + es.offset) / wall])
-        return jnp.concatenate([head, near, ahead, walls]).astype(jnp.float32)
+        wet = car_lib.patch_loss(p, t, es.car.patch, es.car.s + self._patch) * PATCH_SCALE
+        return jnp.concatenate([head, near, ahead, walls, wet]).astype(jnp.float32)
 
     def _frame(self, es: EnvState):
         if self.obs_type == "pixels":
@@ -223,7 +230,7 @@ class DrivingEnv(brax_base.Env):
 
     def frame(self, state: brax_base.State):
         """The newest frame of ``state.obs``: uint8 [84, 84, 3] for pixels (the
-        last three channels of the stack), the float32 [28] vector for state."""
+        last three channels of the stack), the float32 [34] vector for state."""
         if self.obs_type == "pixels":
             return state.obs[..., -3:]
         return state.obs

@@ -125,7 +125,8 @@ def _limit_action(p, car, angle, offset, v_target, k_here, k_next, k_turn_in, pr
 
 
 def observed_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: float = 0.9,
-                    preview_time: float = 0.3, settle_time: float = 0.5, lookahead: float = 400.0):
+                    preview_time: float = 0.3, settle_time: float = 0.5, lookahead: float = 400.0,
+                    reads_patch: bool = False):
     """:func:`scripted_driver` that sees only the state observation (no track data).
 
     It decodes :meth:`~rararl_jax.env.driving.DrivingEnv.state_observation`
@@ -136,7 +137,9 @@ def observed_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
     neighbouring samples (the nearer one shows it scaled by how close it is).
     ``lookahead`` (m) ignores bends that start beyond it: with 100 m (as far as
     the observation before 2026-12-17 saw) it cannot brake in time from the
-    back straight.
+    back straight. With ``reads_patch`` it also reads the slippery patch's
+    samples and plans each bend with the grip the patch leaves where the bend
+    starts (the episode's own grip it still does not know).
 
     Args:
       key: unused; kept for the common signature.
@@ -145,6 +148,7 @@ def observed_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
         computed from ``env_state``).
       pace, brake_frac, preview_time, settle_time: as in :func:`scripted_driver`.
       lookahead: metres of the observation's look-ahead the driver uses.
+      reads_patch: plan with the grip the observed slippery patch leaves.
 
     Returns:
       int32 action in [0, 9).
@@ -152,22 +156,30 @@ def observed_driver(key, env_state, env, pace: float = LIMIT_PACE, brake_frac: f
     del key
     from rararl_jax.env import driving  # the layout of the observation (driving imports this module)
 
+    patch_at = jnp.asarray(driving.PATCH_M) if reads_patch else None
     return drive_on_observation(env.state_observation(env_state), env.params, env.track.width,
                                 jnp.asarray(driving.NEAR_M), jnp.asarray(driving.LOOKAHEAD_M), pace,
-                                brake_frac, preview_time, settle_time, lookahead)
+                                brake_frac, preview_time, settle_time, lookahead, patch_at=patch_at,
+                                patch_scale=driving.PATCH_SCALE)
 
 
 def drive_on_observation(obs, params, width, near, windows, pace: float = LIMIT_PACE, brake_frac: float = 0.9,
-                         preview_time: float = 0.3, settle_time: float = 0.5, lookahead: float = 400.0):
+                         preview_time: float = 0.3, settle_time: float = 0.5, lookahead: float = 400.0,
+                         patch_at=None, patch_scale: float = 1.0):
     """The limit driver's action from a state observation alone (see :func:`observed_driver`).
 
     Args:
-      obs: float32 [28] state observation (``driving.STATE_OBS_LAYOUT``).
+      obs: float32 [34] state observation (``driving.STATE_OBS_LAYOUT``).
       params: EnvParams (the driver's knowledge of the car: nominal grip, brakes, dt).
       width: road width w (m), to read the offset 2p/w in metres.
       near: [3] where the observation samples the curvature (m ahead; ``driving.NEAR_M``).
       windows: [16] where it samples the tent-weighted bends (m ahead; ``driving.LOOKAHEAD_M``).
       lookahead: bends starting at or beyond this many metres are ignored.
+      patch_at: None (ignore the slippery patch), or where the observation's last
+        ``len(patch_at)`` floats sample it (m ahead; ``driving.PATCH_M``): each bend is
+        then planned with ``grip * (1 - loss)``, ``loss`` the patch's share of the grip
+        where the bend starts (read linearly between samples, 0 beyond the last).
+      patch_scale: the samples' scale in the observation (``driving.PATCH_SCALE``).
     """
     v = obs[0] * params.max_speed
     angle = jnp.arctan2(obs[1], obs[2])
@@ -185,7 +197,11 @@ def drive_on_observation(obs, params, width, near, windows, pace: float = LIMIT_
     start = jnp.concatenate([near, start])
     share = pace**2
     room = jnp.maximum(start - v * params.dt, 0.0)
-    v2 = share * params.grip / jnp.maximum(k, 1e-6) + 2.0 * brake_frac * share * params.brake * room
+    grip = params.grip
+    if patch_at is not None:
+        loss = obs[obs.shape[0] - patch_at.shape[0]:] / patch_scale
+        grip = params.grip * (1.0 - jnp.interp(start, patch_at, loss, right=0.0))
+    v2 = share * grip / jnp.maximum(k, 1e-6) + 2.0 * brake_frac * share * params.brake * room
     v_target = jnp.minimum(params.max_speed, jnp.sqrt(jnp.min(v2)))
     curvature = lambda d: jnp.interp(d, near, k_near)  # noqa: E731
     return _limit_action(params, car, angle, 0.5 * width * obs[3], v_target, k_near[0], curvature(v * params.dt),
