@@ -168,6 +168,12 @@ class EvalConfig:
     """Episode length at test time."""
     perturb_every: int = 10
     """One perturbation action after every this many protagonist actions."""
+    average_snapshots: int = 1
+    """The policy evaluated at a snapshot is the weight average of this many consecutive
+    snapshots ending at it (stochastic weight averaging: Izmailov et al. 2018; in deep RL,
+    Nikishin et al. 2018), fewer where the run has fewer; 1: the snapshot itself. Every learned
+    network that is evaluated (protagonists, trained adversaries) is read this way. Training
+    does not change (docs/evaluation.md)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,6 +269,7 @@ SCALE_KEYS = frozenset(
         "train.batch_size",
         "eval.episodes",
         "eval.max_steps",
+        "eval.average_snapshots",
     }
 )
 

@@ -104,7 +104,7 @@ def _check_signs(config) -> None:
     positive = [f"env.{k}" for k in ("max_steps", "num_envs")] + ["schedule.m"]
     positive += [f"train.{k}" for k in ("total_steps", "batch_size", "replay_capacity", "train_every",
                                         "target_period", "chunk_steps", "snapshot_every", "keep_checkpoints")]
-    positive += [f"eval.{k}" for k in ("episodes", "max_steps", "perturb_every")]
+    positive += [f"eval.{k}" for k in ("episodes", "max_steps", "perturb_every", "average_snapshots")]
     positive += [f"{a}.{k}" for a in ("protagonist", "adversary") for k in ("num_heads", "heads_per_update", "hidden")]
     values = {key: _get(config, key) for key in positive}
     for agent in ("protagonist", "adversary"):

@@ -328,11 +328,21 @@ def final_adversary(run_dir: str | Path, seed_index: int = 0) -> TrainedAgent:
                        f"(give a run of a config with schedule.perturbation: adversary, or one of: "
                        f"{', '.join(SCRIPTED_ADVERSARIES)})")
     step = run.snapshot_list()[-1][0] if run.snapshot_list() else None
-    params = run.load_snapshot()["adversary"]
+    average = config.eval.average_snapshots
+    params = run.load_snapshot(average=average)["adversary"]
     lam = run_hparams(run, config)["adversary"].risk_lambda[seed_index]
     seed = run.seeds(config)[seed_index]
     return TrainedAgent(config, _seed_slice(params, seed_index), np.float32(lam),
-                        source=f"{config.name} adversary, snapshot {step}, seed {seed} ({Path(run_dir).resolve()})")
+                        source=f"{config.name} adversary, snapshot {step}{averaged_note(run, step, average)}, "
+                               f"seed {seed} ({Path(run_dir).resolve()})")
+
+
+def averaged_note(run: RunDir, step: int | None, average: int) -> str:
+    """``", weights averaged over snapshots A-B (N)"`` where ``eval.average_snapshots`` averages more than one; else ``""``."""
+    if step is None or average <= 1:
+        return ""
+    steps = run.averaged_steps(step, average)
+    return "" if len(steps) == 1 else f", weights averaged over snapshots {steps[0]}-{steps[-1]} ({len(steps)})"
 
 
 def _cached(path: Path | None, spec: Mapping[str, Any], compute: Callable[[], list[dict]]) -> list[dict]:
@@ -374,10 +384,13 @@ def evaluate_run(run_dir: str | Path, adversary: Any = None, *, attackers: Mappi
     evaluator = Evaluator(config, adversary, attackers=attackers, episodes=episodes, max_steps=max_steps,
                           perturb_every=perturb_every, td_conditions=td_conditions)
     spec = {**evaluator.spec(), "run": config.name, "seeds": seeds}
+    average = config.eval.average_snapshots
+    if average > 1:  # (absent where 1, so that caches written before the option stay valid)
+        spec["average_snapshots"] = average
     rows = []
     for step, _ in (snaps if all_snapshots else snaps[-1:]):
         def compute(step=step):
-            params = run.load_snapshot(step)["protagonist"]
+            params = run.load_snapshot(step, average=average)["protagonist"]
             out = [{"config": config.name, "seed": seed, "step": step, "condition": condition, **summary}
                    for condition in evaluator.conditions()
                    for seed, summary in zip(seeds, evaluator.evaluate(params, condition, lam))]

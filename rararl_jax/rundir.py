@@ -167,12 +167,38 @@ class RunDir:
         """Write the learning agents' parameters ``{name: params}`` as snapshot ``step``."""
         return ckpt.save_snapshot(self.snapshots, step, params)
 
-    def load_snapshot(self, step: int | None = None) -> dict[str, Any]:
-        """Snapshot ``step`` (default: the last); FileNotFoundError if there is none."""
+    def load_snapshot(self, step: int | None = None, average: int = 1) -> dict[str, Any]:
+        """Snapshot ``step`` (default: the last); FileNotFoundError if there is none.
+
+        ``average`` > 1: the leaf-wise mean of the ``average`` consecutive snapshots ending at
+        ``step`` (fewer where the run has fewer before it): stochastic weight averaging, as
+        ``eval.average_snapshots`` asks (:meth:`averaged_steps` names them).
+        """
         snaps = dict(self.snapshot_list())
         if not snaps:
             raise FileNotFoundError(f"{self.path} has no policy snapshots (snapshots/)")
-        return ckpt.load_snapshot(snaps[max(snaps) if step is None else step])
+        steps = self.averaged_steps(step, average)
+        loaded = [ckpt.load_snapshot(snaps[s]) for s in steps]
+        if len(loaded) == 1:
+            return loaded[0]
+        return jax.tree.map(lambda *xs: (sum(np.asarray(x, np.float64) for x in xs) / len(xs)).astype(
+            np.asarray(xs[0]).dtype), *loaded)
+
+    def averaged_steps(self, step: int | None = None, average: int = 1) -> list[int]:
+        """The snapshot steps :meth:`load_snapshot` averages for ``step`` (default: the last), oldest first.
+
+        Raises:
+          ValueError: ``average`` < 1.
+          KeyError: the run has no snapshot at ``step``.
+        """
+        if average < 1:
+            raise ValueError(f"average must be >= 1; got {average}")
+        steps = sorted(s for s, _ in self.snapshot_list())
+        step = steps[-1] if step is None else step
+        if step not in steps:
+            raise KeyError(f"{self.path} has no snapshot at step {step} (it has {steps})")
+        i = steps.index(step)
+        return steps[max(0, i + 1 - average):i + 1]
 
     # --- metrics.jsonl ---------------------------------------------------------
     def append_metrics(self, rows: list[dict[str, Any]]) -> None:

@@ -65,3 +65,26 @@ def test_saved_hparams_round_trip_per_seed(tmp_path):
         assert back[name].risk_lambda.dtype == np.float32
     run.hparams_file.unlink()  # a run directory from before hparams.json: the config's, for every seed
     np.testing.assert_array_equal(run.hparams(base, 2)["protagonist"].risk_lambda, np.float32([0.1, 0.1]))
+
+
+def test_averaged_snapshots_are_the_leafwise_mean_of_the_ones_ending_at_the_step(tmp_path):
+    """eval.average_snapshots: load_snapshot(step, average=n) is the mean of the n snapshots ending at
+    ``step`` (fewer at the start), in the leaves' own dtype; average=1 is the snapshot itself."""
+    import pytest
+
+    run = RunDir(tmp_path / "run")
+    for step, value in ((100, 1.0), (200, 2.0), (300, 6.0)):
+        run.save_snapshot(step, {"protagonist": {"w": np.full((2, 3), value, np.float32)},
+                                 "adversary": {"b": np.array([value, -value], np.float32)}})
+    assert run.averaged_steps(300, 2) == [200, 300] and run.averaged_steps(None, 5) == [100, 200, 300]
+    assert run.averaged_steps(100, 3) == [100]
+    three = run.load_snapshot(300, average=3)
+    assert three["protagonist"]["w"].dtype == np.float32
+    np.testing.assert_array_equal(three["protagonist"]["w"], np.full((2, 3), 3.0, np.float32))
+    np.testing.assert_array_equal(three["adversary"]["b"], np.array([3.0, -3.0], np.float32))
+    np.testing.assert_array_equal(run.load_snapshot(200, average=2)["protagonist"]["w"], 1.5)
+    np.testing.assert_array_equal(run.load_snapshot(average=1)["protagonist"]["w"], 6.0)
+    with pytest.raises(ValueError, match="average must be >= 1"):
+        run.load_snapshot(300, average=0)
+    with pytest.raises(KeyError, match="no snapshot at step 250"):
+        run.load_snapshot(250, average=2)

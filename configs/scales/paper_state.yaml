@@ -1,7 +1,7 @@
 # The paper's schedule and step counts (Sec. V-B) with state observations, sized so that
 # `reproduce` runs 6 configs x 5 seeds on a 2-core CPU in about two hours
 # (docs/performance.md). Sizes only; the algorithm is the paper's. The MLP torso is sized
-# for the 28-float state, not for pixels.
+# for the 34-float state, not for pixels.
 env:
   obs_type: state
   num_envs: 16
@@ -20,7 +20,7 @@ schedule:
   xi: 550000
 train:
   total_steps: 1500000
-  replay_capacity: 100000     # per learning agent (frames: derived, ~132 MB per seed)
+  replay_capacity: 100000     # per learning agent (frames: derived, ~159 MB per seed)
   learning_starts: 10000
   target_period: 1000
   eps_begin: 10000
@@ -33,3 +33,5 @@ train:
 eval:
   episodes: 32
   max_steps: 1000
+  average_snapshots: 3      # evaluate the weight average of the last 3 snapshots (100k env steps; SWA):
+                            # no more one-snapshot collapses (docs/learning_paper_state.md)
