@@ -156,7 +156,10 @@ def _run(args) -> list[dict]:
         + (f" (and `advscripted`, 1 seed: {_training_seconds(out / 'runs' / 'advscripted'):.0f} s)"
            if not args.no_advscripted else "")
         + " (the runs' own chunk times, summed over resumes and earlier invocations)"
-        + f", evaluation {eval_s:.0f} s. Each row: the seeds' means over their last {lp.LAST} snapshots on the "
+        + f", evaluation {eval_s:.0f} s. Each row: the seeds' means over their last {lp.LAST} snapshots"
+        + (f" (each read as the weight average of it and the {config.eval.average_snapshots - 1} before it, "
+           f"`eval.average_snapshots`)" if config.eval.average_snapshots > 1 else "")
+        + " on the "
         f"{episodes} fixed evaluation episodes of {config.eval.max_steps} steps, with 95% bootstrap intervals "
         "over seeds; the scripted limit driver on the same episodes beside them.",
         "",
