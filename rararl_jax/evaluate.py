@@ -328,12 +328,12 @@ def final_adversary(run_dir: str | Path, seed_index: int = 0) -> TrainedAgent:
                        f"(give a run of a config with schedule.perturbation: adversary, or one of: "
                        f"{', '.join(SCRIPTED_ADVERSARIES)})")
     step = run.snapshot_list()[-1][0] if run.snapshot_list() else None
-    average = config.eval.average_snapshots
-    params = run.load_snapshot(average=average)["adversary"]
+    params = run.load_evaluated(config=config)["adversary"]
     lam = run_hparams(run, config)["adversary"].risk_lambda[seed_index]
     seed = run.seeds(config)[seed_index]
     return TrainedAgent(config, _seed_slice(params, seed_index), np.float32(lam),
-                        source=f"{config.name} adversary, snapshot {step}{averaged_note(run, step, average)}, "
+                        source=f"{config.name} adversary, snapshot {step}"
+                               f"{averaged_note(run, step, config.eval.average_snapshots)}, "
                                f"seed {seed} ({Path(run_dir).resolve()})")
 
 
@@ -390,7 +390,7 @@ def evaluate_run(run_dir: str | Path, adversary: Any = None, *, attackers: Mappi
     rows = []
     for step, _ in (snaps if all_snapshots else snaps[-1:]):
         def compute(step=step):
-            params = run.load_snapshot(step, average=average)["protagonist"]
+            params = run.load_evaluated(step, config)["protagonist"]
             out = [{"config": config.name, "seed": seed, "step": step, "condition": condition, **summary}
                    for condition in evaluator.conditions()
                    for seed, summary in zip(seeds, evaluator.evaluate(params, condition, lam))]

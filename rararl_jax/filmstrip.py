@@ -178,7 +178,7 @@ def paper_filmstrip(protagonist_run: str | Path, adversary: Any, path: str | Pat
     if steps is not None and steps < 1:
         raise ValueError(f"steps must be >= 1; got {steps}")
     params = jax.tree.map(lambda x: np.asarray(x)[0],
-                          run_dir.load_snapshot(average=config.eval.average_snapshots)["protagonist"])
+                          run_dir.load_evaluated(config=config)["protagonist"])
     lam = np.float32(ev.run_hparams(run_dir, config)["protagonist"].risk_lambda[0])
     snapshot = run_dir.snapshot_list()[-1][0]
     steps = min(int(steps or config.eval.max_steps), config.eval.max_steps)

@@ -305,7 +305,7 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
         config = run.config()
         seeds = run.seeds(config)
         seeds_of[name] = seeds
-        snap = run.load_snapshot(average=config.eval.average_snapshots)
+        snap = run.load_evaluated(config=config)
         hp = ev.run_hparams(run, config)
         prot_params, prot_lam = snap["protagonist"], hp["protagonist"].risk_lambda
         settings = settings or {"episodes": episodes or config.eval.episodes,

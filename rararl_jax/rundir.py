@@ -175,27 +175,36 @@ class RunDir:
         ``eval.average_snapshots`` asks (:meth:`averaged_steps` names them).
         """
         snaps = dict(self.snapshot_list())
-        if not snaps:
-            raise FileNotFoundError(f"{self.path} has no policy snapshots (snapshots/)")
-        steps = self.averaged_steps(step, average)
-        loaded = [ckpt.load_snapshot(snaps[s]) for s in steps]
+        loaded = [ckpt.load_snapshot(snaps[s]) for s in self._averaged(snaps, step, average)]
         if len(loaded) == 1:
             return loaded[0]
         return jax.tree.map(lambda *xs: (sum(np.asarray(x, np.float64) for x in xs) / len(xs)).astype(
             np.asarray(xs[0]).dtype), *loaded)
 
+    def load_evaluated(self, step: int | None = None, config: Config | None = None) -> dict[str, Any]:
+        """The parameters evaluation reads at snapshot ``step``: :meth:`load_snapshot` averaged over
+        ``config.eval.average_snapshots`` (``config``: the run's own when None)."""
+        config = self.config() if config is None else config
+        return self.load_snapshot(step, average=config.eval.average_snapshots)
+
     def averaged_steps(self, step: int | None = None, average: int = 1) -> list[int]:
         """The snapshot steps :meth:`load_snapshot` averages for ``step`` (default: the last), oldest first.
 
         Raises:
+          FileNotFoundError: the run has no snapshots.
           ValueError: ``average`` < 1.
           KeyError: the run has no snapshot at ``step``.
         """
+        return self._averaged(dict(self.snapshot_list()), step, average)
+
+    def _averaged(self, snaps: dict[int, Path], step: int | None, average: int) -> list[int]:
+        if not snaps:
+            raise FileNotFoundError(f"{self.path} has no policy snapshots (snapshots/)")
         if average < 1:
             raise ValueError(f"average must be >= 1; got {average}")
-        steps = sorted(s for s, _ in self.snapshot_list())
+        steps = sorted(snaps)
         step = steps[-1] if step is None else step
-        if step not in steps:
+        if step not in snaps:
             raise KeyError(f"{self.path} has no snapshot at step {step} (it has {steps})")
         i = steps.index(step)
         return steps[max(0, i + 1 - average):i + 1]

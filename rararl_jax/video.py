@@ -183,7 +183,7 @@ def record_episode(request: Request) -> Episode:
     if config.learns_protagonist:
         prot_side = ev.Side.learner(config, "protagonist")
         params = jax.tree.map(lambda x: np.asarray(x)[request.seed_index],
-                              run.load_snapshot(request.step, average=config.eval.average_snapshots)["protagonist"])
+                              run.load_evaluated(request.step, config)["protagonist"])
         lam = np.float32(ev.run_hparams(run, config)["protagonist"].risk_lambda[request.seed_index])
     else:  # a reference run (advscripted): the scripted driver is the protagonist
         prot_side, params, lam = ev.Side(ev.REFERENCE_DRIVER), None, np.float32(0.0)

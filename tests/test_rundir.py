@@ -88,3 +88,10 @@ def test_averaged_snapshots_are_the_leafwise_mean_of_the_ones_ending_at_the_step
         run.load_snapshot(300, average=0)
     with pytest.raises(KeyError, match="no snapshot at step 250"):
         run.load_snapshot(250, average=2)
+    # load_evaluated reads the count from a config: paper_state averages 3, smoke reads the snapshot itself
+    paper_state, smoke = load_config("bsdqn", "paper_state"), load_config("bsdqn", "smoke")
+    assert paper_state.eval.average_snapshots == 3 and smoke.eval.average_snapshots == 1
+    np.testing.assert_array_equal(run.load_evaluated(300, paper_state)["protagonist"]["w"], 3.0)
+    np.testing.assert_array_equal(run.load_evaluated(200, smoke)["protagonist"]["w"], 2.0)
+    with pytest.raises(FileNotFoundError, match="no policy snapshots"):
+        RunDir(tmp_path / "empty").averaged_steps(None, 3)
