@@ -335,3 +335,22 @@ def test_pixel_auto_reset_vmapped_equals_one_by_one():
         tiled = np.tile(np.asarray(batched.obs[..., 9:]), (1, 1, 1, 4))
         np.testing.assert_array_equal(np.asarray(batched.obs)[restarted], tiled[restarted])
         state = batched
+
+
+def test_random_starts_are_uniform_and_each_draw_gives_a_new_key():
+    """One jax.random.bits call per start (_draw_start): its seven uniforms fill [0, 1) evenly and
+    independently, and the key it hands on is new and differs between envs."""
+    env = make_env("oval", obs_type="state")
+    keys = jax.random.split(jax.random.key(3), 4096)
+    nxt, start = jax.jit(jax.vmap(env._draw_start))(keys)
+    bits = jax.random.key_data(nxt)
+    assert len(np.unique(np.asarray(bits), axis=0)) == 4096
+    assert not (np.asarray(bits) == np.asarray(jax.random.key_data(keys))).all(-1).any()
+    u = np.stack([np.asarray(start.car.s) / float(env.track.length),
+                  np.asarray(start.car.speed - env.params.start_speed_min)
+                  / (env.params.start_speed_max - env.params.start_speed_min),
+                  np.asarray(start.car.patch[:, 0]) / float(env.track.length)])
+    for row in u:
+        hist = np.histogram(row, bins=8, range=(0.0, 1.0))[0]
+        assert row.min() >= 0.0 and row.max() <= 1.0 and hist.min() > 400 and hist.max() < 630, hist
+    assert np.abs(np.corrcoef(u)[np.triu_indices(3, 1)]).max() < 0.06

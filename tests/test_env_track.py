@@ -120,3 +120,22 @@ def test_a_bend_between_two_samples_shows_how_far_it_is():
         before, after = (float(track_lib.peak_curvature_at(tr, s + d)) for d in (100.0, 125.0))
         assert before == pytest.approx(k_turn * (1 - gap / track_lib.PEAK_WINDOW_M), abs=0.1 * k_turn)
         assert after == pytest.approx(k_turn, rel=1e-5)
+
+
+def test_the_env_s_wrap_is_jnp_mod_bit_for_bit_on_its_range():
+    """track._wrap replaces jnp.mod (a scalar fmodf per element on XLA:CPU) in the env's step: on
+    [-period, 2 period) it returns exactly jnp.mod's value, for floats (a track length, 2 pi) and
+    for point indices, edges included."""
+    tr = get_track("oval")
+    wrap = jax.jit(track_lib._wrap)
+    for period in (tr.length, jnp.float32(2 * np.pi)):
+        p = np.float32(period)
+        edges = np.array([-p, -p / 2, -1e-6, -0.0, 0.0, 1e-6, p / 2, np.nextafter(p, 0), p,
+                          np.nextafter(p, 2 * p), 1.5 * p, np.nextafter(2 * p, 0)], np.float32)
+        x = np.concatenate([edges, np.random.default_rng(0).uniform(-p, 2 * p, 200_000).astype(np.float32)])
+        got, want = np.asarray(wrap(x, p)), np.asarray(jax.jit(jnp.mod)(x, p))
+        np.testing.assert_array_equal(got, want)
+        assert ((got >= 0) & (got <= p)).all()  # = period only where x + period rounds to it, as with jnp.mod
+    n = tr.num_points
+    i = jnp.arange(-n, 2 * n, dtype=jnp.int32)
+    np.testing.assert_array_equal(np.asarray(wrap(i, n)), np.asarray(i % n))

@@ -254,12 +254,25 @@ class DrivingEnv(brax_base.Env):
             return _shift_in(r, stack, idx)
         return _stack_pusher(r)(stack, idx, jnp.asarray(do_reset, bool))
 
-    def _random_start(self, key) -> EnvState:
-        """Random start: uniform s, near the centre, nearly aligned, moderate speed; the episode's grip."""
+    def _draw_start(self, key):
+        """(next key, EnvState): a random start and the key for what follows, from one draw.
+
+        One ``jax.random.bits`` call gives the start's seven uniforms and the
+        next key's data (a split and then a uniform draw would be two Threefry
+        hashes; on XLA:CPU each is a small loop, and the auto-reset draws a
+        start in every step where some env restarts).
+        """
+        impl = jax.random.key_impl(key)
+        width = jax.random.key_data(key).shape[-1]
+        bits = jax.random.bits(key, (7 + width,), jnp.uint32)
+        # [0, 1) floats from the top 23 bits, as jax.random.uniform makes them
+        u = jax.lax.bitcast_convert_type((bits[:7] >> 9) | jnp.uint32(0x3F800000), jnp.float32) - 1.0
+        return jax.random.wrap_key_data(bits[7:], impl=impl), self._random_start(u)
+
+    def _random_start(self, u) -> EnvState:
+        """Random start from seven uniforms in [0, 1): uniform s, near the centre, nearly aligned,
+        moderate speed; the episode's grip and slippery stretch."""
         p, t = self.params, self.track
-        # One draw of seven uniforms (one key, not seven splits: the auto-reset
-        # computes a start in every step where some env restarts).
-        u = jax.random.uniform(key, (7,))
         span = lambda i, lo, hi: lo + (hi - lo) * u[i]  # noqa: E731
         s = span(0, 0.0, t.length)
         off = span(1, -p.start_offset, p.start_offset)
@@ -288,8 +301,7 @@ class DrivingEnv(brax_base.Env):
           {first=1, terminated=0, truncated=0, rng}. The newest frame of any
           state is :meth:`frame`.
         """
-        key, k_start = jax.random.split(_as_key(rng))
-        es = self._random_start(k_start)
+        key, es = self._draw_start(_as_key(rng))
         frame = self._frame(es)
         obs = jnp.tile(frame, (1, 1, 4)) if self.obs_type == "pixels" else frame
         zero = jnp.float32(0.0)
@@ -326,10 +338,10 @@ class DrivingEnv(brax_base.Env):
             # A branch, also under vmap (cond_any): the fresh start is drawn only
             # in steps where some env restarts, then selected per env.
             def restart(new, key, metrics, terminated, truncated, first):
-                key_r, k_start = jax.random.split(key)
+                key_r, start = self._draw_start(key)
                 zeros = {k: jnp.zeros_like(v) for k, v in metrics.items()}
                 z = jnp.zeros_like(terminated)
-                return self._random_start(k_start), key_r, zeros, z, z, jnp.ones_like(first)
+                return start, key_r, zeros, z, z, jnp.ones_like(first)
 
             keep = lambda *a: a  # noqa: E731
             new, key, metrics, terminated, truncated, first = cond_any(

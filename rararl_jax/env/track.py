@@ -247,11 +247,26 @@ def get_track(name: str = "michigan", width: float = 10.0, wall_margin: float = 
     )
 
 
+def _wrap(x, period):
+    """``jnp.mod(x, period)`` for ``x`` in ``[-period, 2 * period)``: the same value, bit for bit.
+
+    One compare and one add or subtract (exact there: Sterbenz's lemma for the
+    subtraction, and ``jnp.mod`` adds ``period`` to a negative remainder the
+    same way). ``jnp.mod`` on floats is a remainder that XLA:CPU computes with a
+    scalar ``fmodf`` call per element; the env's step wraps a few dozen values
+    per car, so this is a tenth of its time (docs/performance.md). Integers
+    (indices) take the same path: no integer division. Outside the range the
+    result is outside ``[0, period)``; every caller stays inside it (an arc
+    length on the track plus less than one track length).
+    """
+    return jnp.where(x >= period, x - period, jnp.where(x < 0, x + period, x))
+
+
 def _project_candidates(track: Track, xy, idx):
     """Project xy on the segments (i-1, i) and (i, i+1) around point index idx."""
     n = track.num_points
     best = None
-    for a_i, b_i in ((idx - 1) % n, idx), (idx, (idx + 1) % n):
+    for a_i, b_i in (_wrap(idx - 1, n), idx), (idx, _wrap(idx + 1, n)):
         a, b = track.points[a_i], track.points[b_i]
         ab = b - a
         seg_len = jnp.linalg.norm(ab)
@@ -270,7 +285,7 @@ def _project_candidates(track: Track, xy, idx):
             pick = cand[0] < best[0]
             best = tuple(jnp.where(pick, c_, b_) for c_, b_ in zip(cand, best))
     _, s, p, ang = best
-    return jnp.mod(s, track.length), p, ang
+    return _wrap(s, track.length), p, ang
 
 
 def project(track: Track, xy):
@@ -309,7 +324,7 @@ def project_local(track: Track, xy, s_hint, window: int = 8):
     """
     n = track.num_points
     centre = jnp.round(s_hint / track.ds).astype(jnp.int32)
-    idx = (centre + jnp.arange(-window, window + 1)) % n
+    idx = _wrap(centre + jnp.arange(-window, window + 1), n)
     d2 = jnp.sum((track.points[idx] - xy) ** 2, axis=-1)
     return _project_candidates(track, xy, idx[jnp.argmin(d2)])
 
@@ -338,21 +353,21 @@ def point_at(track: Track, s, p=0.0):
 
 
 def _nearest_point(track: Track, s):
-    """Index of the track point nearest arc length s (wrapped; s may be an array)."""
-    return jnp.round(jnp.mod(s, track.length) / track.ds).astype(jnp.int32) % track.num_points
+    """Index of the track point nearest arc length s in [-length, 2 length) (wrapped; s may be an array)."""
+    return _wrap(jnp.round(_wrap(s, track.length) / track.ds).astype(jnp.int32), track.num_points)
 
 
 def curvature_at(track: Track, s):
-    """Signed curvature (1/m) at arc length s (nearest point; s may be an array)."""
+    """Signed curvature (1/m) at arc length s (nearest point; s in [-length, 2 length), any shape)."""
     return track.curvature[_nearest_point(track, s)]
 
 
 def peak_curvature_at(track: Track, s):
-    """:attr:`Track.curvature_peak` at arc length s (1/m, nearest point; s may be an array)."""
+    """:attr:`Track.curvature_peak` at arc length s (1/m, nearest point; s in [-length, 2 length), any shape)."""
     return track.curvature_peak[_nearest_point(track, s)]
 
 
 def wrap_ds(track: Track, ds):
-    """Wrap an arc-length difference into [-length / 2, length / 2)."""
+    """Wrap an arc-length difference in [-1.5 length, 1.5 length) into [-length / 2, length / 2)."""
     half = 0.5 * track.length
-    return jnp.mod(ds + half, track.length) - half
+    return _wrap(ds + half, track.length) - half
