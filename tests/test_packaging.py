@@ -144,10 +144,10 @@ def test_notebook_readme_quotes_the_readme_reproduction_time():
     import re
 
     readme = (ROOT / "README.md").read_text()
-    took = re.search(r"reproduce --scale paper_state --seeds 5` \([^)]*\) took \d+ s \((\d+)h (\d+)m", readme)
-    minutes = int(took.group(1)) * 60 + int(took.group(2))
+    took = re.search(r"reproduce --scale paper_state --seeds (\d+)` \([^)]*\) took \d+ s \((\d+)h (\d+)m", readme)
+    seeds, minutes = took.group(1), int(took.group(2)) * 60 + int(took.group(3))
     text = (ROOT / "notebooks" / "README.md").read_text()
-    assert "hours" not in text and f"took {minutes} minutes" in text
+    assert "hours" not in text and f"with {seeds} seeds took {minutes} minutes" in text
 
 
 def test_ci_runs_the_readme_test_command_and_the_wheel_smoke():
