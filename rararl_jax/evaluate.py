@@ -327,8 +327,9 @@ def final_adversary(run_dir: str | Path, seed_index: int = 0) -> TrainedAgent:
         raise RunError(f"{run_dir} is a {config.name} run, which has no learned adversary "
                        f"(give a run of a config with schedule.perturbation: adversary, or one of: "
                        f"{', '.join(SCRIPTED_ADVERSARIES)})")
-    step = run.snapshot_list()[-1][0] if run.snapshot_list() else None
-    params = run.load_evaluated(config=config)["adversary"]
+    snaps = run.snapshot_list()
+    step = snaps[-1][0] if snaps else None  # None: load_evaluated raises FileNotFoundError
+    params = run.load_evaluated(step, config=config)["adversary"]
     lam = run_hparams(run, config)["adversary"].risk_lambda[seed_index]
     seed = run.seeds(config)[seed_index]
     return TrainedAgent(config, _seed_slice(params, seed_index), np.float32(lam),

@@ -331,6 +331,12 @@ def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, shar
              cache: Path | None, fingerprint: str, log: Callable[[str], None]) -> tuple[Any, float]:
     """Compile the seed-vmapped chunk (from JAX's persistent cache when it is there); the time taken."""
     t0 = time.perf_counter()
+    # JAX's lowering depends on what its bounded in-memory trace caches hold (an inner jit whose
+    # trace was evicted mid-way is lowered as a second function), so after other programs in this
+    # process (a notebook, the test suite, reproduce's seven configs) the same chunk could lower to
+    # another module, miss the persistent cache and compile afresh while the start-up line announced a
+    # load. Emptied, the caches make every launch lower the module a fresh process lowers.
+    jax.clear_caches()
     with CacheWatch(cache, "jit_train_chunk") as watch:  # the program's name: jit of train.py's train_chunk
         compiled = _in_thread(lambda: chunk_v.lower(state).compile())
     compile_s = time.perf_counter() - t0
@@ -343,6 +349,12 @@ def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, shar
     return compiled, compile_s
 
 
+def _place(state: Any, sharding: Any) -> Any:
+    """``state`` sharded over the seed axis, or committed to the first device: a restored state is
+    committed, a fresh one would not be, and the chunk would lower (and compile) as another program."""
+    return sweep.shard(state, sharding) if sharding is not None else jax.device_put(state, jax.devices()[0])
+
+
 def _start(config: Config, run: RunDir, fns: Any, num_seeds: int, resume: bool, hparams: Any,
            checkpointer: Any, log: Callable[[str], None], first_seed: int = 0) -> tuple[Any, int, bool]:
     """The first state: fresh (and the run directory created), or restored; its chunk; sharded or not."""
@@ -350,7 +362,7 @@ def _start(config: Config, run: RunDir, fns: Any, num_seeds: int, resume: bool, 
     sharding = sweep.seed_sharding(num_seeds)
     keys = sweep.shard(sweep.seed_keys(config.seed, num_seeds, first_seed), sharding)
     state = init_v(keys) if hparams is None else init_v(keys, sweep.shard(hparams, sharding))
-    state = sweep.shard(state, sharding)
+    state = _place(state, sharding)
     if not resume:
         run.create(config, {
             "config": config.name, "scale": config.scale, "num_seeds": num_seeds, "first_seed": first_seed,
@@ -361,7 +373,7 @@ def _start(config: Config, run: RunDir, fns: Any, num_seeds: int, resume: bool, 
         return state, 0, sharding is not None
     state, meta = checkpointer.restore(state)
     run.truncate_metrics(int(meta["chunk"]))
-    return sweep.shard(state, sharding), int(meta["chunk"]), sharding is not None
+    return _place(state, sharding), int(meta["chunk"]), sharding is not None
 
 
 def _save_due(config: Config, step: int, every: int) -> bool:
@@ -394,6 +406,11 @@ def run(
     first_seed: int | None = None,
 ) -> RunResult:
     """Train ``config`` for ``num_seeds`` vmapped seeds into ``out_dir``.
+
+    Before it lowers the training chunk it empties JAX's in-memory caches (``jax.clear_caches()``),
+    so that the chunk lowers as in a fresh process and loads from the persistent cache; jitted
+    functions of your own then trace again on their next call (and load from that cache when they
+    are in it).
 
     Args:
       config: the run's config; with ``resume`` it may be None (read from

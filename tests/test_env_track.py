@@ -123,11 +123,11 @@ def test_a_bend_between_two_samples_shows_how_far_it_is():
 
 
 def test_the_env_s_wrap_is_jnp_mod_bit_for_bit_on_its_range():
-    """track._wrap replaces jnp.mod (a scalar fmodf per element on XLA:CPU) in the env's step: on
+    """track.wrap_periodic replaces jnp.mod (a scalar fmodf per element on XLA:CPU) in the env's step: on
     [-period, 2 period) it returns exactly jnp.mod's value, for floats (a track length, 2 pi) and
     for point indices, edges included."""
     tr = get_track("oval")
-    wrap = jax.jit(track_lib._wrap)
+    wrap = jax.jit(track_lib.wrap_periodic)
     for period in (tr.length, jnp.float32(2 * np.pi)):
         p = np.float32(period)
         edges = np.array([-p, -p / 2, -1e-6, -0.0, 0.0, 1e-6, p / 2, np.nextafter(p, 0), p,

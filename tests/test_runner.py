@@ -72,7 +72,8 @@ def test_the_startup_line_says_what_trains_where_and_how_it_compiles(tmp_path, c
 
 
 def test_a_run_prints_the_startup_line_first_and_resumes_its_events(smoke_runs, tmp_path, read_scalars):
-    # The smoke_runs fixture compiled this program in this process, so both launches load it from the cache.
+    # The smoke_runs fixture compiled this program in this process, so both launches load it from the cache,
+    # whatever other tests traced before (runner.run empties JAX's trace caches before it lowers the chunk).
     config = load_config("bsdqnadvriskaverse", "smoke")
     out = tmp_path / "run"
     lines: list[str] = []
@@ -90,6 +91,10 @@ def test_a_run_prints_the_startup_line_first_and_resumes_its_events(smoke_runs, 
     resumed: list[str] = []
     runner.run(None, out, resume=True, log=resumed.append)
     assert resumed[0].startswith("[bsdqnadvriskaverse] scale smoke") and f"resuming {out} |" in resumed[0]
+    # The restored state lowers the same program as a fresh one: the resumed launch loads it too.
+    assert "loading it from the persistent cache" in resumed[0]
+    assert any(line.startswith("[bsdqnadvriskaverse] compiled train_chunk") and "(from the persistent cache" in line
+               for line in resumed)
     rows = run.read_metrics()
     assert [r["step"] for r in rows] == [160, 320, 480]
     events = read_scalars(tblog.seed_folder(run.tensorboard, 0))

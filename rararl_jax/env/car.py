@@ -181,7 +181,7 @@ def grip_at(params: EnvParams, track: track_lib.Track, car: CarState):
 
 def wrap_angle(a):
     """Wrap an angle in [-3 pi, 3 pi) (e.g. a difference of two wrapped angles) to [-pi, pi)."""
-    return track_lib._wrap(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+    return track_lib.wrap_periodic(a + jnp.pi, 2 * jnp.pi) - jnp.pi
 
 
 def kappa_max(params: EnvParams, speed):

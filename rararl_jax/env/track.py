@@ -247,7 +247,7 @@ def get_track(name: str = "michigan", width: float = 10.0, wall_margin: float = 
     )
 
 
-def _wrap(x, period):
+def wrap_periodic(x, period):
     """``jnp.mod(x, period)`` for ``x`` in ``[-period, 2 * period)``: the same value, bit for bit.
 
     One compare and one add or subtract (exact there: Sterbenz's lemma for the
@@ -266,7 +266,7 @@ def _project_candidates(track: Track, xy, idx):
     """Project xy on the segments (i-1, i) and (i, i+1) around point index idx."""
     n = track.num_points
     best = None
-    for a_i, b_i in (_wrap(idx - 1, n), idx), (idx, _wrap(idx + 1, n)):
+    for a_i, b_i in (wrap_periodic(idx - 1, n), idx), (idx, wrap_periodic(idx + 1, n)):
         a, b = track.points[a_i], track.points[b_i]
         ab = b - a
         seg_len = jnp.linalg.norm(ab)
@@ -285,7 +285,7 @@ def _project_candidates(track: Track, xy, idx):
             pick = cand[0] < best[0]
             best = tuple(jnp.where(pick, c_, b_) for c_, b_ in zip(cand, best))
     _, s, p, ang = best
-    return _wrap(s, track.length), p, ang
+    return wrap_periodic(s, track.length), p, ang
 
 
 def project(track: Track, xy):
@@ -324,7 +324,7 @@ def project_local(track: Track, xy, s_hint, window: int = 8):
     """
     n = track.num_points
     centre = jnp.round(s_hint / track.ds).astype(jnp.int32)
-    idx = _wrap(centre + jnp.arange(-window, window + 1), n)
+    idx = wrap_periodic(centre + jnp.arange(-window, window + 1), n)
     d2 = jnp.sum((track.points[idx] - xy) ** 2, axis=-1)
     return _project_candidates(track, xy, idx[jnp.argmin(d2)])
 
@@ -354,7 +354,7 @@ def point_at(track: Track, s, p=0.0):
 
 def _nearest_point(track: Track, s):
     """Index of the track point nearest arc length s in [-length, 2 length) (wrapped; s may be an array)."""
-    return _wrap(jnp.round(_wrap(s, track.length) / track.ds).astype(jnp.int32), track.num_points)
+    return wrap_periodic(jnp.round(wrap_periodic(s, track.length) / track.ds).astype(jnp.int32), track.num_points)
 
 
 def curvature_at(track: Track, s):
@@ -370,4 +370,4 @@ def peak_curvature_at(track: Track, s):
 def wrap_ds(track: Track, ds):
     """Wrap an arc-length difference in [-1.5 length, 1.5 length) into [-length / 2, length / 2)."""
     half = 0.5 * track.length
-    return _wrap(ds + half, track.length) - half
+    return wrap_periodic(ds + half, track.length) - half
