@@ -287,9 +287,16 @@ class RiskAnalysis(NamedTuple):
 
 def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int | None = None,
             horizons: Sequence[int] = HORIZONS, configs: Sequence[str] = CONFIGS,
-            log: Callable[[str], None] = print) -> RiskAnalysis:
-    """The AUCs of every config's final protagonists and of the adversarial configs' own adversaries."""
+            log: Callable[[str], None] = print,
+            runs_of: Callable[[str], Sequence[RunDir]] | None = None) -> RiskAnalysis:
+    """The AUCs of every config's final protagonists and of the adversarial configs' own adversaries.
+
+    ``runs_of(name)``: the run directories that hold config ``name``'s seeds (default: ``runs_dir/NAME``
+    alone; ``reproduce`` passes its :func:`~rararl_jax.reproduce.seed_runs`, so that seeds added to a
+    finished sweep in ``NAME+seeds..`` runs are scored too). Every seed of every run is one seed.
+    """
     runs_dir = Path(runs_dir)
+    runs_of = runs_of or (lambda name: [RunDir(runs_dir / name)])
     notes: list[str] = []
     adversary = None
     if RunDir(runs_dir / ADV_SOURCE).is_run():
@@ -298,43 +305,55 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
         notes.append(f"no `{ADV_SOURCE}` run in {runs_dir}: no `adversarial` condition")
     results, baselines, traces, seeds_of, settings = [], [], {}, {}, {}
     for name in configs:
-        run = RunDir(runs_dir / name)
-        if not run.is_run() or not run.snapshot_list():
+        runs = [r for r in runs_of(name) if r.is_run() and r.snapshot_list()]
+        if not runs:
             notes.append(f"no trained `{name}` run in {runs_dir}")
             continue
-        config = run.config()
-        seeds = run.seeds(config)
+        cells: dict[tuple[str, str, int], tuple[list[float], list[float]]] = {}
+        seeds: list[int] = []
+        config = runs[0].config()
+        for run in runs:
+            config = run.config()
+            seeds += run.seeds(config)
+            snap = run.load_evaluated(config=config)
+            hp = ev.run_hparams(run, config)
+            prot_params, prot_lam = snap["protagonist"], hp["protagonist"].risk_lambda
+            settings = settings or {"episodes": episodes or config.eval.episodes,
+                                    "max_steps": max_steps or config.eval.max_steps,
+                                    "perturb_every": config.eval.perturb_every, "seed": ev.EVAL_SEED}
+            kw = {"episodes": episodes, "max_steps": max_steps}
+            for condition in CONDITIONS:
+                if condition == "adversarial" and adversary is None:
+                    continue
+                pert = {"none": None, "random": "random", "adversarial": adversary}[condition]
+                trace = record_episodes(config, prot_params, prot_lam, pert, **kw)
+                if condition == "adversarial" and name in EPISODE_CONFIGS and name not in traces:
+                    traces[name] = trace  # the first run's (seed 0 first)
+                for h in horizons:
+                    _extend(cells, ("protagonist", condition, h), seed_aucs(trace, schedule.PROTAGONIST, h))
+                    _extend(cells, (BASELINE_AGENT, condition, h),
+                            seed_aucs(trace._replace(var=trace.offset), schedule.PROTAGONIST, h))
+            if name in ADV_CONFIGS and config.learns_adversary:
+                own = ev.TrainedAgent(config, snap["adversary"], hp["adversary"].risk_lambda, f"{name} adversary")
+                trace = record_episodes(config, prot_params, prot_lam, own, adv_per_seed=True, **kw)
+                for h in horizons:
+                    _extend(cells, ("adversary", OWN, h), seed_aucs(trace, schedule.ADVERSARY, h))
         seeds_of[name] = seeds
-        snap = run.load_evaluated(config=config)
-        hp = ev.run_hparams(run, config)
-        prot_params, prot_lam = snap["protagonist"], hp["protagonist"].risk_lambda
-        settings = settings or {"episodes": episodes or config.eval.episodes,
-                                "max_steps": max_steps or config.eval.max_steps,
-                                "perturb_every": config.eval.perturb_every, "seed": ev.EVAL_SEED}
-        note = NO_VARIANCE if config.protagonist.num_heads == 1 else ""
-        kw = {"episodes": episodes, "max_steps": max_steps}
-        for condition in CONDITIONS:
-            if condition == "adversarial" and adversary is None:
-                continue
-            pert = {"none": None, "random": "random", "adversarial": adversary}[condition]
-            trace = record_episodes(config, prot_params, prot_lam, pert, **kw)
-            if condition == "adversarial" and name in EPISODE_CONFIGS:
-                traces[name] = trace
-            for h in horizons:
-                aucs, shares = seed_aucs(trace, schedule.PROTAGONIST, h)
-                results.append(summarize(name, "protagonist", condition, h, seeds, aucs, shares, note))
-                aucs, shares = seed_aucs(trace._replace(var=trace.offset), schedule.PROTAGONIST, h)
-                baselines.append(summarize(name, BASELINE_AGENT, condition, h, seeds, aucs, shares))
-        if name in ADV_CONFIGS and config.learns_adversary:
-            own = ev.TrainedAgent(config, snap["adversary"], hp["adversary"].risk_lambda, f"{name} adversary")
-            trace = record_episodes(config, prot_params, prot_lam, own, adv_per_seed=True, **kw)
-            adv_note = NO_VARIANCE if config.adversary.num_heads == 1 else ""
-            for h in horizons:
-                aucs, shares = seed_aucs(trace, schedule.ADVERSARY, h)
-                results.append(summarize(name, "adversary", OWN, h, seeds, aucs, shares, adv_note))
-        log(f"[risk] {name}: {len(seeds)} seed(s) scored")
+        notes_of = {"protagonist": NO_VARIANCE if config.protagonist.num_heads == 1 else "",
+                    "adversary": NO_VARIANCE if config.adversary.num_heads == 1 else "", BASELINE_AGENT: ""}
+        for (agent, condition, h), (aucs, shares) in cells.items():
+            out = baselines if agent == BASELINE_AGENT else results
+            out.append(summarize(name, agent, condition, h, seeds, aucs, shares, notes_of[agent]))
+        log(f"[risk] {name}: {len(seeds)} seed(s) scored" + (f" in {len(runs)} runs" if len(runs) > 1 else ""))
     settings["adversary"] = None if adversary is None else adversary.source
     return RiskAnalysis(results, traces, seeds_of, settings, notes, baselines)
+
+
+def _extend(cells: dict, key: tuple, scored: tuple[list[float], list[float]]) -> None:
+    """Append one run's per-seed (AUCs, shares) to the cell ``key`` of :func:`analyse`."""
+    aucs, shares = cells.setdefault(key, ([], []))
+    aucs += scored[0]
+    shares += scored[1]
 
 
 # --- verdicts -----------------------------------------------------------------------------------
@@ -635,15 +654,18 @@ def default_runs(results_dir: str | Path) -> Path:
 
 def write_risk_report(results_dir: str | Path, runs_dir: str | Path | None = None, *,
                       episodes: int | None = None, max_steps: int | None = None,
-                      horizons: Sequence[int] = HORIZONS, log: Callable[[str], None] = print) -> Path:
+                      horizons: Sequence[int] = HORIZONS, log: Callable[[str], None] = print,
+                      runs_of: Callable[[str], Sequence[RunDir]] | None = None) -> Path:
     """Analyse the runs and write ``risk.md``, ``risk.json``, ``risk_episode.png``, ``risk_auc.png`` in ``results_dir``.
 
-    ``runs_dir`` defaults to :func:`default_runs`; ``episodes`` / ``max_steps`` to each config's eval section.
+    ``runs_dir`` defaults to :func:`default_runs`; ``episodes`` / ``max_steps`` to each config's eval section;
+    ``runs_of`` as in :func:`analyse`.
     Returns the path of ``risk.md``.
     """
     results_dir = Path(results_dir)
     runs_dir = default_runs(results_dir) if runs_dir is None else Path(runs_dir)
-    analysis = analyse(runs_dir, episodes=episodes, max_steps=max_steps, horizons=horizons, log=log)
+    analysis = analyse(runs_dir, episodes=episodes, max_steps=max_steps, horizons=horizons, log=log,
+                       runs_of=runs_of)
     results_dir.mkdir(parents=True, exist_ok=True)
     figs: dict[str, Any] = {"auc": Path(plot_aucs(analysis.results, results_dir / "risk_auc.png", horizons)).name}
     if analysis.traces:

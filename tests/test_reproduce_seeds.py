@@ -158,3 +158,21 @@ def test_a_gap_in_the_seeds_or_a_misnamed_run_is_refused(continued, tmp_path):
     parts, stale = rp.plan_seeds(runs, "dqn", config, 5)
     assert [(p.run.path.name, p.first, p.count) for p in parts] == [("dqn", 0, 2), ("dqn+seeds2-4", 2, 3)]
     assert [p.run.path.name for p in stale] == ["dqn+seed4"]
+
+
+def test_the_risk_analysis_scores_the_seeds_of_every_run_of_a_config(continued):
+    from rararl_jax import risk
+
+    runs = continued["out"] / "runs"
+    analysis = risk.analyse(runs, episodes=2, max_steps=40, horizons=(10,), configs=ONLY, log=lambda line: None,
+                            runs_of=lambda name: rp.seed_runs(runs, name))
+    assert analysis.seeds == {"dqn": [0, 1, 2]}  # dqn (seeds 0-1) and dqn+seed2
+    cells = analysis.baselines + analysis.results
+    assert cells and all(sorted(cell.per_seed) == [0, 1, 2] for cell in cells)
+    assert {(c.agent, c.condition) for c in cells} == {(a, c) for a in ("protagonist", risk.BASELINE_AGENT)
+                                                       for c in ("none", "random")}
+    alone = risk.analyse(runs, episodes=2, max_steps=40, horizons=(10,), configs=ONLY, log=lambda line: None)
+    assert alone.seeds == {"dqn": [0, 1]}  # without runs_of: runs/NAME only
+    pairs = {(c.agent, c.condition): c.per_seed for c in alone.baselines}
+    for cell in analysis.baselines:  # the base run's seeds score the same either way
+        assert {s: cell.per_seed[s] for s in (0, 1)} == pytest.approx(pairs[cell.agent, cell.condition], nan_ok=True)
