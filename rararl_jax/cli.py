@@ -270,15 +270,12 @@ def risk_main(argv: Sequence[str] | None = None) -> int:
     def go() -> int:
         from rararl_jax._xla import enable_compilation_cache
         from rararl_jax.reproduce import seed_runs
-        from rararl_jax.risk import default_runs, write_risk_report
+        from rararl_jax.risk import write_risk_report
 
         enable_compilation_cache()
         if args.episodes is not None and args.episodes < 1:
             raise ConfigError(f"--episodes must be a positive number; got {args.episodes}")
-        runs = default_runs(args.results_dir) if args.runs is None else Path(args.runs)
-        path = write_risk_report(args.results_dir, runs, episodes=args.episodes,
-                                 runs_of=lambda name: seed_runs(runs, name))
-        print(f"wrote {path}")
+        print(f"wrote {write_risk_report(args.results_dir, args.runs, episodes=args.episodes, runs_of=seed_runs)}")
         return 0
 
     return guard(go)

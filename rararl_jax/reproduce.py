@@ -353,8 +353,7 @@ def write_report(out: Path, rows: list[dict], *, xi: int, runs: Path, adversary:
                                   note=f"Scale `{meta['scale']}`, {meta['seeds']} seeds; adversary: "
                                        f"{ev.describe_adversary(adversary, ADV_SOURCE)}.")}
     if perturb_every is None:  # the main pass: the paper's mechanism, tested on the same final snapshots
-        pages["Does the ensemble's variance see the risk?"] = risk.write_risk_report(
-            out, runs, runs_of=lambda name: seed_runs(runs, name))
+        pages["Does the ensemble's variance see the risk?"] = risk.write_risk_report(out, runs, runs_of=seed_runs)
     film = {k: strip[k] for k in ("episode", "share", "crash_step", "rule", "caption")}
     (out / "meta.json").write_text(json.dumps({**meta, "filmstrip": film}, indent=2))
     results.write_results_json(out, powered=powered, claims=claims, meta=meta, descriptions=descriptions)

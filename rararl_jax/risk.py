@@ -288,15 +288,17 @@ class RiskAnalysis(NamedTuple):
 def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int | None = None,
             horizons: Sequence[int] = HORIZONS, configs: Sequence[str] = CONFIGS,
             log: Callable[[str], None] = print,
-            runs_of: Callable[[str], Sequence[RunDir]] | None = None) -> RiskAnalysis:
+            runs_of: Callable[[Path, str], Sequence[RunDir]] | None = None) -> RiskAnalysis:
     """The AUCs of every config's final protagonists and of the adversarial configs' own adversaries.
 
-    ``runs_of(name)``: the run directories that hold config ``name``'s seeds (default: ``runs_dir/NAME``
-    alone; ``reproduce`` passes its :func:`~rararl_jax.reproduce.seed_runs`, so that seeds added to a
-    finished sweep in ``NAME+seeds..`` runs are scored too). Every seed of every run is one seed.
+    ``runs_of(runs_dir, name)``: the run directories that hold config ``name``'s seeds (default:
+    ``runs_dir/NAME`` alone; ``reproduce`` and the risk CLI pass :func:`~rararl_jax.reproduce.seed_runs`,
+    so that seeds added to a finished sweep in ``NAME+seeds..`` runs are scored too). Every seed of
+    every run is one seed.
     """
     runs_dir = Path(runs_dir)
-    runs_of = runs_of or (lambda name: [RunDir(runs_dir / name)])
+    runs_of = runs_of or (lambda runs, name: [RunDir(runs / name)])
+    kw = {"episodes": episodes, "max_steps": max_steps}
     notes: list[str] = []
     adversary = None
     if RunDir(runs_dir / ADV_SOURCE).is_run():
@@ -305,13 +307,12 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
         notes.append(f"no `{ADV_SOURCE}` run in {runs_dir}: no `adversarial` condition")
     results, baselines, traces, seeds_of, settings = [], [], {}, {}, {}
     for name in configs:
-        runs = [r for r in runs_of(name) if r.is_run() and r.snapshot_list()]
+        runs = [r for r in runs_of(runs_dir, name) if r.is_run() and r.snapshot_list()]
         if not runs:
             notes.append(f"no trained `{name}` run in {runs_dir}")
             continue
         cells: dict[tuple[str, str, int], tuple[list[float], list[float]]] = {}
         seeds: list[int] = []
-        config = runs[0].config()
         for run in runs:
             config = run.config()
             seeds += run.seeds(config)
@@ -321,7 +322,6 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
             settings = settings or {"episodes": episodes or config.eval.episodes,
                                     "max_steps": max_steps or config.eval.max_steps,
                                     "perturb_every": config.eval.perturb_every, "seed": ev.EVAL_SEED}
-            kw = {"episodes": episodes, "max_steps": max_steps}
             for condition in CONDITIONS:
                 if condition == "adversarial" and adversary is None:
                     continue
@@ -655,7 +655,7 @@ def default_runs(results_dir: str | Path) -> Path:
 def write_risk_report(results_dir: str | Path, runs_dir: str | Path | None = None, *,
                       episodes: int | None = None, max_steps: int | None = None,
                       horizons: Sequence[int] = HORIZONS, log: Callable[[str], None] = print,
-                      runs_of: Callable[[str], Sequence[RunDir]] | None = None) -> Path:
+                      runs_of: Callable[[Path, str], Sequence[RunDir]] | None = None) -> Path:
     """Analyse the runs and write ``risk.md``, ``risk.json``, ``risk_episode.png``, ``risk_auc.png`` in ``results_dir``.
 
     ``runs_dir`` defaults to :func:`default_runs`; ``episodes`` / ``max_steps`` to each config's eval section;

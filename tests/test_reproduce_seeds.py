@@ -165,7 +165,7 @@ def test_the_risk_analysis_scores_the_seeds_of_every_run_of_a_config(continued):
 
     runs = continued["out"] / "runs"
     analysis = risk.analyse(runs, episodes=2, max_steps=40, horizons=(10,), configs=ONLY, log=lambda line: None,
-                            runs_of=lambda name: rp.seed_runs(runs, name))
+                            runs_of=rp.seed_runs)
     assert analysis.seeds == {"dqn": [0, 1, 2]}  # dqn (seeds 0-1) and dqn+seed2
     cells = analysis.baselines + analysis.results
     assert cells and all(sorted(cell.per_seed) == [0, 1, 2] for cell in cells)
