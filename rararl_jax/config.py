@@ -174,6 +174,11 @@ class EvalConfig:
     Nikishin et al. 2018), fewer where the run has fewer; 1: the snapshot itself. Every learned
     network that is evaluated (protagonists, trained adversaries) is read this way. Training
     does not change (docs/evaluation.md)."""
+    risk_term_at_test: bool = False
+    """How evaluated networks act. False (the paper's Sec. IV-B, "at test time, the mean value
+    Q~(s,a) is used for selecting actions"): greedy on the head mean alone. True: on the head mean
+    with the training risk term, Q~ - lambda Var for the protagonist (eq:computeq1) and
+    Q~ + lambda Var for a learned adversary (eq:computeq2). Where lambda = 0 both are the same."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -88,7 +88,7 @@ def network_actor(config: Config, agent: str, params: Any, risk_lambda: Any = No
     """
     spec = build.learner_spec(config, schedule.ACTOR_NAMES.index(agent))
     lam = spec.config.risk_lambda if risk_lambda is None else risk_lambda
-    return rollout.network_actor(spec.network.apply, params, jnp.asarray(lam, jnp.float32), spec.risk_sign)
+    return rollout.ensemble_actor(spec.network.apply, params, jnp.asarray(lam, jnp.float32), spec.risk_sign)
 
 
 def is_scripted(adversary: Any) -> bool:
@@ -161,7 +161,7 @@ class Side(NamedTuple):
 
     def actor(self, env: Any, params: Any, risk_lambda: Any) -> Actor:
         if self.name == "network":
-            return rollout.network_actor(self.network.apply, params, risk_lambda, self.risk_sign)
+            return rollout.ensemble_actor(self.network.apply, params, risk_lambda, self.risk_sign)
         if self.name == "random":
             return random_actor()
         return scripted_actor(SCRIPTED_POLICIES[self.name], env)

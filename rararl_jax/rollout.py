@@ -5,11 +5,11 @@ One :func:`turn` takes a batch of envs one step under schedule Xi: it asks
 actions and steps every env (vmapped). The trainer (``train.py``) calls it
 with actors built from its learning agents, the evaluator (``evaluate.py``)
 with greedy ones; :class:`EpisodeSums` keeps the per-episode sums of
-eqs. (1)-(3) and the catastrophe reward for both.
+eq:reward1 to eq:reward3 and the catastrophe reward for both.
 
 An :class:`Actor` is anything that acts on a batch of env states: a network
-(:func:`network_actor`: Q - lambda Var for the protagonist, eq. (1),
-Q + lambda Var for the adversary, eq. (2)), the uniformly random perturber
+(:func:`ensemble_actor`: Q - lambda Var for the protagonist, eq:computeq1,
+Q + lambda Var for the adversary, eq:computeq2), the uniformly random perturber
 (:func:`random_actor`) or a scripted policy (:func:`scripted_actor`).
 """
 
@@ -31,50 +31,68 @@ Array = jax.Array
 ActFn = Callable[[Array, Any], Array]
 # value(batched obs) -> V*(s) [B]
 ValueFn = Callable[[Array], Array]
+# probe(key, batched env State) -> (actions [B] int32, ensemble.RiskProbe [B])
+ProbeFn = Callable[[Array, Any], tuple[Array, ensemble.RiskProbe]]
 
 
 class Actor(NamedTuple):
-    """A policy that takes turns: how it acts, and optionally its value V*(s).
+    """A policy that takes turns: how it acts, optionally its value V*(s) and its risk probe.
 
     Attributes:
       act: ``act(key, env_state) -> actions [B] int32`` for a batched env state.
       value: ``value(obs [B, ...]) -> [B]``, or None (random and scripted actors).
+      probe: ``probe(key, env_state) -> (actions, ensemble.RiskProbe)``: the same actions as
+        ``act`` with what the risk term did to them, or None (actors without an ensemble).
     """
 
     act: ActFn
     value: ValueFn | None = None
+    probe: ProbeFn | None = None
 
 
-def network_actor(apply_fn: Callable[[Any, Array], Array], params: Any, risk_lambda: Array | float,
-                  sign: float, *, heads: Array | None = None, epsilon: Array | float = 0.0) -> Actor:
-    """An ensemble-DQN agent as an :class:`Actor` (eqs. (1)-(2), Sec. IV-B's head choice).
+def act_and_probe(actor: Actor, key: Array, env_state: Any) -> tuple[Array, ensemble.RiskProbe]:
+    """``actor``'s actions and risk probe; a NaN probe for an actor without one."""
+    if actor.probe is not None:
+        return actor.probe(key, env_state)
+    return actor.act(key, env_state), ensemble.RiskProbe.nan(env_state.obs.shape[0])
+
+
+def ensemble_actor(apply_fn: Callable[[Any, Array], Array], params: Any, risk_lambda: Array | float,
+                   sign: float, *, heads: Array | None = None, epsilon: Array | float = 0.0,
+                   risk_term: bool = True) -> Actor:
+    """An ensemble-DQN agent as an :class:`Actor` (eq:computeq1, eq:computeq2, Sec. IV-B's head choice).
 
     Args:
       apply_fn: ``apply_fn(params, obs) -> q [B, k, A]``.
       params: network parameters.
-      risk_lambda: lambda of eq. (1)/(2) (scalar, traced ok).
+      risk_lambda: lambda of eq:computeq1 / eq:computeq2 (scalar, traced ok).
       sign: ``ensemble.RISK_AVERSE`` (protagonist) or ``RISK_SEEKING`` (adversary).
       heads: the episode's drawn head per env [B] int32 (training); None acts on
         the head mean (testing).
       epsilon: exploration rate (scalar, traced ok).
+      risk_term: act on ``Q + sign lambda Var`` (True: training, and the test-time option
+        ``eval.risk_term_at_test``) or on ``Q`` alone (False: the paper's test-time reading).
+        The probe measures the term either way.
 
     Returns:
-      An :class:`Actor` acting epsilon-greedily on the risk-adjusted values,
-      with ``value(obs) = max_a`` of the head mean.
+      An :class:`Actor` acting epsilon-greedily, with ``value(obs) = max_a`` of the
+      head mean and a probe (:func:`rararl_jax.agent.ensemble.risk_probe`).
     """
 
-    def act(key, env_state):
-        q = apply_fn(params, env_state.obs)
-        chex.assert_rank(q, 3)
+    def probe(key, env_state):
+        q_all = apply_fn(params, env_state.obs)
+        chex.assert_rank(q_all, 3)
         use_mean = heads is None
-        idx = jnp.zeros((q.shape[0],), jnp.int32) if use_mean else heads
-        values = ensemble.action_values(q, idx, risk_lambda, sign, use_mean)
-        return ensemble.epsilon_greedy(key, values, epsilon)
+        idx = jnp.zeros((q_all.shape[0],), jnp.int32) if use_mean else heads
+        q, var = ensemble.acting_values(q_all, idx, use_mean)
+        values = ensemble.risk_adjusted(q, var, risk_lambda, sign) if risk_term else q
+        actions = ensemble.epsilon_greedy(key, values, epsilon)
+        return actions, ensemble.risk_probe(q, var, risk_lambda, sign, actions)
 
     def value(obs):
         return jnp.max(ensemble.head_mean(apply_fn(params, obs)), axis=-1)
 
-    return Actor(act, value)
+    return Actor(lambda key, env_state: probe(key, env_state)[0], value, probe)
 
 
 def random_actor(num_actions: int = NUM_ACTIONS) -> Actor:
@@ -102,12 +120,15 @@ class Turn(NamedTuple):
         state was done (an auto-reset env then only resets; the action is ignored).
       actions: int32 [N], the actions applied.
       state: the envs' state after the step.
+      probe: the acting agent's :class:`~rararl_jax.agent.ensemble.RiskProbe` [N] (NaN for
+        an actor without one).
     """
 
     who: Array
     actors: Array
     actions: Array
     state: Any
+    probe: ensemble.RiskProbe
 
 
 def turn(env: Any, turns: schedule.Turns, step: Array, env_state: Any, protagonist: Actor,
@@ -129,16 +150,16 @@ def turn(env: Any, turns: schedule.Turns, step: Array, env_state: Any, protagoni
     """
     who = schedule.actor_at(step, turns)
     if perturber is None or turns.perturber is None:
-        actions = protagonist.act(keys[0], env_state)
+        actions, probe = act_and_probe(protagonist, keys[0], env_state)
     else:
-        actions = jax.lax.cond(who == turns.perturber,
-                               lambda s: perturber.act(keys[1], s),
-                               lambda s: protagonist.act(keys[0], s), env_state)
+        actions, probe = jax.lax.cond(who == turns.perturber,
+                                      lambda s: act_and_probe(perturber, keys[1], s),
+                                      lambda s: act_and_probe(protagonist, keys[0], s), env_state)
     actors = jnp.where(env_state.done > 0, schedule.NO_ACTOR, who).astype(jnp.int32)
-    return Turn(who, actors, actions, jax.vmap(env.step)(env_state, actions))
+    return Turn(who, actors, actions, jax.vmap(env.step)(env_state, actions), probe)
 
 
-#: Per-episode sums kept by training and evaluation: eqs. (1)-(3) and the catastrophe reward.
+#: Per-episode sums kept by training and evaluation: eq:reward1 to eq:reward3 and the catastrophe reward.
 EPISODE_SUMS = ("reward", "total_progress", "pure_progress", "catastrophe")
 
 

@@ -72,6 +72,20 @@ class LearnMetrics:
 
 
 @flax.struct.dataclass
+class RiskMetrics:
+    """One ensemble agent's risk diagnostics per iteration and env [N] (NaN where it did not act).
+
+    ``term``: lambda Var_k of the chosen action; ``gap``: best minus second-best value of the
+    drawn head (the values it acts on, before the risk term); ``flip``: 1.0 where the risk term
+    changed the greedy choice (:func:`rararl_jax.agent.ensemble.risk_probe`).
+    """
+
+    term: Array
+    gap: Array
+    flip: Array
+
+
+@flax.struct.dataclass
 class ChunkMetrics:
     """Per-iteration outputs of one chunk (leading axis: iterations)."""
 
@@ -80,6 +94,7 @@ class ChunkMetrics:
     step_reward: Array
     damage: Array
     learn: dict[str, LearnMetrics]
+    risk: dict[str, RiskMetrics]  # the learning agents with k > 1 heads, by name
 
 
 class TrainFns(NamedTuple):
@@ -164,7 +179,7 @@ def _actor(spec: build.AgentSpec, state: TrainState) -> rollout.Actor:
     """How ``spec`` acts this iteration: its fixed policy, or its network on the episode's drawn head."""
     if not spec.learns:
         return spec.policy
-    return rollout.network_actor(
+    return rollout.ensemble_actor(
         spec.network.apply, state.agents[spec.name].params, state.hparams[spec.name].risk_lambda,
         spec.risk_sign, heads=state.heads[spec.name], epsilon=spec.epsilon(state.counters.env_steps))
 
@@ -243,6 +258,13 @@ def _learn(s: _Setup, state: TrainState, replay: Any, keys: _Keys) -> tuple[dict
     return agents, metrics
 
 
+def _risk(spec: build.AgentSpec, turn: rollout.Turn) -> RiskMetrics:
+    """``spec``'s risk diagnostics this iteration: the turn's probe where ``spec`` acted, else NaN."""
+    acted = (turn.actors == spec.actor_id)
+    keep = lambda x: jnp.where(acted, x, jnp.nan).astype(jnp.float32)  # noqa: E731
+    return RiskMetrics(keep(turn.probe.term), keep(turn.probe.gap), keep(turn.probe.flip))
+
+
 def _iteration(s: _Setup, state: TrainState, _) -> tuple[TrainState, ChunkMetrics]:
     """One iteration of Algorithm 1 for all envs: act, step, store, learn, count."""
     keys = _split(state.rng)
@@ -266,6 +288,7 @@ def _iteration(s: _Setup, state: TrainState, _) -> tuple[TrainState, ChunkMetric
         episodes_done=jnp.sum(turn.state.done.astype(jnp.float32)),
         ended=jax.tree.map(jnp.sum, ended),
         step_reward=jnp.mean(met["reward"]), damage=jnp.sum(met["damage"]), learn=learned,
+        risk={a.name: _risk(a, turn) for a in s.learners if a.config.num_heads > 1},
     )
     return new_state, out
 
@@ -328,11 +351,38 @@ def summarize_chunk(metrics: ChunkMetrics) -> dict[str, float]:
     for key, field in (("loss", "loss"), ("q", "q")):
         for name in AGENT_NAMES:
             out[f"{name}_{key}"] = nanmean(getattr(m.learn[name], field)) if name in m.learn else float("nan")
+    out.update(risk_summary(m.risk))
     return out
 
 
-__all__ = ["AGENT_NAMES", "ChunkMetrics", "Counters", "LearnMetrics", "TrainFns", "TrainState", "init",
-           "make_train", "summarize_chunk"]
+#: The risk diagnostics of a metrics row, ``AGENT_KEY`` (issue 28): how each is reduced over its steps.
+RISK_KEYS = ("risk_term", "action_gap", "risk_flip")
+
+
+def risk_summary(risk: dict) -> dict[str, float]:
+    """``{AGENT_risk_term, AGENT_action_gap, AGENT_risk_flip}`` of one chunk's :class:`RiskMetrics`.
+
+    Over the agent's own acting steps (every env): the median of lambda Var_k of the chosen
+    action, the median action gap, and the share of greedy choices the risk term changed. NaN
+    for an agent without k > 1 heads, or one that did not act in the chunk.
+    """
+    import numpy as np
+
+    out = {}
+    for name in AGENT_NAMES:
+        r = risk.get(name)
+        acted = None if r is None else np.isfinite(np.asarray(r.term))
+        if acted is None or not acted.any():
+            out.update({f"{name}_{k}": float("nan") for k in RISK_KEYS})
+            continue
+        out[f"{name}_risk_term"] = float(np.median(np.asarray(r.term)[acted]))
+        out[f"{name}_action_gap"] = float(np.median(np.asarray(r.gap)[acted]))
+        out[f"{name}_risk_flip"] = float(np.mean(np.asarray(r.flip)[acted]))
+    return out
+
+
+__all__ = ["AGENT_NAMES", "ChunkMetrics", "Counters", "LearnMetrics", "RISK_KEYS", "RiskMetrics", "TrainFns",
+           "TrainState", "init", "make_train", "risk_summary", "summarize_chunk"]
 
 if __name__ == "__main__":  # ``python -m rararl_jax.train``: the CLI lives in rararl_jax.cli
     from rararl_jax.cli import exit_with, train_main

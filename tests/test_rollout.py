@@ -76,14 +76,14 @@ def test_network_actor_acts_on_the_risk_adjusted_values():
     state = type("S", (), {"obs": obs})()
     heads = jnp.array([0, 1, 2, 3, 0, 1])
     for sign, lam in ((ensemble.RISK_AVERSE, 0.0), (ensemble.RISK_AVERSE, 5.0), (ensemble.RISK_SEEKING, 5.0)):
-        greedy = rollout.network_actor(net.apply, params, lam, sign)
+        greedy = rollout.ensemble_actor(net.apply, params, lam, sign)
         want = np.argmax(q.mean(1) + sign * lam * q.var(1), axis=-1)
         np.testing.assert_array_equal(np.asarray(greedy.act(jax.random.key(2), state)), want)
-        drawn = rollout.network_actor(net.apply, params, lam, sign, heads=heads)
+        drawn = rollout.ensemble_actor(net.apply, params, lam, sign, heads=heads)
         want = np.argmax(q[np.arange(6), np.asarray(heads)] + sign * lam * q.var(1), axis=-1)
         np.testing.assert_array_equal(np.asarray(drawn.act(jax.random.key(2), state)), want)
     np.testing.assert_allclose(np.asarray(greedy.value(obs)), q.mean(1).max(-1), rtol=1e-6)
-    explore = rollout.network_actor(net.apply, params, 0.0, -1.0, epsilon=1.0).act(jax.random.key(3), state)
+    explore = rollout.ensemble_actor(net.apply, params, 0.0, -1.0, epsilon=1.0).act(jax.random.key(3), state)
     assert explore.dtype == jnp.int32 and set(np.asarray(explore).tolist()) <= set(range(5))
 
 

@@ -1,8 +1,8 @@
 """Ensemble statistics, risk-adjusted values, action selection, bootstrap masks.
 
 Paper Sec. IV: the ensemble of k Q-heads estimates the variance of the
-value (eq. 5, with 1/k); the protagonist acts on ``Q - lambda_P Var`` (eq. 1,
-risk-averse), the adversary on ``Q + lambda_A Var`` (eq. 2, risk-seeking).
+value (eq:valuevar, with 1/k); the protagonist acts on ``Q - lambda_P Var`` (eq:computeq1,
+risk-averse), the adversary on ``Q + lambda_A Var`` (eq:computeq2, risk-seeking).
 In training ``Q`` is the head drawn for the current episode, at test time the
 head mean. All functions are pure and jittable; ``lam``, ``epsilon`` and
 ``rate`` may be traced (sweepable), ``k`` and ``heads_per_update`` are static.
@@ -13,15 +13,17 @@ Arrays ``q`` are ``[batch, head, action]`` as returned by
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import chex
 import jax
 import jax.numpy as jnp
 
 from rararl_jax._batching import cond_any
 
-#: ``sign`` for :func:`risk_adjusted`: protagonist (risk-averse, eq. 1).
+#: ``sign`` for :func:`risk_adjusted`: protagonist (risk-averse, eq:computeq1).
 RISK_AVERSE = -1.0
-#: ``sign`` for :func:`risk_adjusted`: adversary (risk-seeking, eq. 2).
+#: ``sign`` for :func:`risk_adjusted`: adversary (risk-seeking, eq:computeq2).
 RISK_SEEKING = 1.0
 
 
@@ -39,7 +41,7 @@ def head_mean(q: jax.Array) -> jax.Array:
 
 
 def head_variance(q: jax.Array) -> jax.Array:
-    """Variance over heads with 1/k normalisation (eq. 5).
+    """Variance over heads with 1/k normalisation (eq:valuevar).
 
     Args:
       q: float [B, k, A].
@@ -54,14 +56,14 @@ def head_variance(q: jax.Array) -> jax.Array:
 def risk_adjusted(
     q: jax.Array, var: jax.Array, lam: jax.Array | float, sign: float
 ) -> jax.Array:
-    """Risk-adjusted values ``Q + sign * lam * Var`` (eqs. 1 and 2).
+    """Risk-adjusted values ``Q + sign * lam * Var`` (eq:computeq1 and eq:computeq2).
 
     Args:
       q: float [B, A] values of the acting head (or the head mean).
       var: float [B, A] head variance (:func:`head_variance`).
       lam: scalar (traced ok) risk coefficient, 0.1 in the risk variants.
-      sign: -1 for the risk-averse protagonist (eq. 1), +1 for the
-        risk-seeking adversary (eq. 2).
+      sign: -1 for the risk-averse protagonist (eq:computeq1), +1 for the
+        risk-seeking adversary (eq:computeq2).
 
     Returns:
       float [B, A].
@@ -77,7 +79,7 @@ def action_values(
     sign: float,
     use_mean: bool | jax.Array,
 ) -> jax.Array:
-    """Values an agent acts greedily on (eqs. 1-2 with Sec. IV-B's head choice).
+    """Values an agent acts greedily on (eq:computeq1 and eq:computeq2 with Sec. IV-B's head choice).
 
     Training (``use_mean=False``): ``Q`` is the episode's drawn head
     ``q_all[b, head_idx[b]]``; testing (``use_mean=True``): the head mean.
@@ -93,6 +95,13 @@ def action_values(
     Returns:
       float [B, A].
     """
+    q, var = acting_values(q_all, head_idx, use_mean)
+    return risk_adjusted(q, var, lam, sign)
+
+
+def acting_values(q_all: jax.Array, head_idx: jax.Array, use_mean: bool | jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(Q, Var)`` of :func:`action_values` before the risk term: the drawn head's (or the head
+    mean's) values [B, A] and the variance over all k heads [B, A] (eq:valuevar)."""
     chex.assert_rank([q_all, head_idx], [3, 1])
     var = head_variance(q_all)
     mean = head_mean(q_all)
@@ -101,7 +110,56 @@ def action_values(
         q = mean if use_mean else drawn
     else:
         q = jnp.where(use_mean, mean, drawn)
-    return risk_adjusted(q, var, lam, sign)
+    return q, var
+
+
+class RiskProbe(NamedTuple):
+    """What the risk term did to one batch of greedy choices, per env [B] (float32).
+
+    Attributes:
+      term: ``lam * Var_k Q(s, a)`` of the chosen action ``a`` (the risk term's size).
+      gap: the best minus the second-best acting value without the risk term (the
+        drawn head's in training, the head mean at test time): how far the term
+        would have to move a value to change the choice.
+      flip: 1.0 where the risk term changed the greedy choice (argmax of
+        ``Q + sign lam Var`` != argmax of ``Q``), else 0.0.
+      var: ``Var_k Q(s, a)`` of the chosen action (eq:valuevar).
+    """
+
+    term: jax.Array
+    gap: jax.Array
+    flip: jax.Array
+    var: jax.Array
+
+    @classmethod
+    def nan(cls, batch: int) -> RiskProbe:
+        """A probe of an actor without an ensemble (random, scripted): NaN everywhere."""
+        x = jnp.full((batch,), jnp.nan, jnp.float32)
+        return cls(x, x, x, x)
+
+
+def risk_probe(q: jax.Array, var: jax.Array, lam: jax.Array | float, sign: float,
+               actions: jax.Array) -> RiskProbe:
+    """The risk diagnostics of one batch of choices (issue 28): term, action gap, flip, variance.
+
+    Args:
+      q: float [B, A] the acting values without the risk term (drawn head or head mean).
+      var: float [B, A] the head variance (:func:`head_variance`).
+      lam: scalar risk coefficient (traced ok).
+      sign: -1 protagonist (eq:computeq1), +1 adversary (eq:computeq2).
+      actions: int [B] the actions chosen (greedy or exploring).
+
+    Returns:
+      :class:`RiskProbe` with leaves [B] float32.
+    """
+    chex.assert_equal_shape([q, var])
+    chex.assert_rank(actions, 1)
+    chosen_var = jnp.take_along_axis(var, actions[:, None].astype(jnp.int32), axis=1)[:, 0]
+    top2 = jax.lax.top_k(q, 2)[0]  # [B, 2], best first
+    plain = jnp.argmax(q, axis=-1)
+    adjusted = jnp.argmax(risk_adjusted(q, var, lam, sign), axis=-1)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return RiskProbe(f32(lam * chosen_var), f32(top2[:, 0] - top2[:, 1]), f32(plain != adjusted), f32(chosen_var))
 
 
 def draw_heads(key: jax.Array, batch: int, k: int) -> jax.Array:
