@@ -2,7 +2,7 @@
 
 The statistic is each seed's catastrophe reward per episode (higher is
 better) averaged over the last ``window`` (3) snapshots, from curve rows (see
-:mod:`rararl_jax.report`). Configurations share seeds and every model drives
+:mod:`rararl_jax.rows`). Configurations share seeds and every model drives
 the same evaluation episodes, so a comparison "A beats B" is the per-seed
 difference ``d_s = A_s - B_s`` over the seeds both have, with its 95% paired
 bootstrap interval (:func:`rararl_jax.stats.paired_difference`). A seed is one
@@ -38,7 +38,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from rararl_jax import stats
-from rararl_jax.report import CONFIG_ORDER, window_values
+from rararl_jax.names import CONFIG_ORDER
+from rararl_jax.rows import window_values
 
 PERTURB_TRAINED = ("bsdqnrand", "bsdqnrandriskaverse", "bsdqnadv", "bsdqnadvriskaverse")
 RISK_PAIRS = (("bsdqnrandriskaverse", "bsdqnrand"), ("bsdqnadvriskaverse", "bsdqnadv"))

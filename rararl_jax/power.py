@@ -7,7 +7,7 @@ snapshot and the mean of the last three, each as the seed mean with its 95%
 bootstrap interval over seeds (:mod:`rararl_jax.stats`), the share of
 episodes with a catastrophe step, the final total progress, and the paper's
 "best over snapshots" beside them, labelled. Pure NumPy, from curve rows
-(see :mod:`rararl_jax.report`).
+(see :mod:`rararl_jax.rows`).
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from rararl_jax import stats
-from rararl_jax.report import (
-    CONDITION_LABELS, is_finite, ordered_conditions, ordered_configs, row_label, seed_values, table1,
-    table_conditions, window_values,
-)
+from rararl_jax.mdtable import markdown_table
+from rararl_jax.names import CONDITION_LABELS, ordered_conditions, ordered_configs, row_label
+from rararl_jax.report import table1, table_conditions
+from rararl_jax.rows import is_finite, seed_values, window_values
 
 WINDOW = 3  # "the last three snapshots"
 
@@ -101,16 +101,15 @@ def powered_overview_markdown(table: Mapping[str, Mapping[str, Mapping[str, Any]
     ``key``: ``"last"`` (mean of the last snapshots) or ``"final"``.
     """
     conditions = table_conditions(table)
-    lines = ["| Exp | " + " | ".join(CONDITION_LABELS.get(c, c) for c in conditions) + " |",
-             "|---|" + "---:|" * len(conditions)]
+    body = []
     for cfg, by_cond in table.items():
-        cells = []
+        cells = [row_label(cfg)]
         for cond in conditions:
             e = by_cond.get(cond)
             cells.append("—" if e is None else
                          f"{fmt_interval(e[key])} · {_fmt_share(e['crash_' + key])}")
-        lines.append(f"| {row_label(cfg)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+        body.append(cells)
+    return "\n".join(markdown_table(["Exp"] + [CONDITION_LABELS.get(c, c) for c in conditions], body)) + "\n"
 
 
 def powered_markdown(table: Mapping[str, Mapping[str, Mapping[str, Any]]], *, window: int = WINDOW,
@@ -130,19 +129,18 @@ def powered_markdown(table: Mapping[str, Mapping[str, Mapping[str, Any]]], *, wi
         lines += [f"### {CONDITION_LABELS.get(cond, cond)}", ""]
         if descriptions and cond in descriptions:
             lines += [descriptions[cond], ""]
-        lines += [f"| Exp | final [95% CI] | crashed | last {window} [95% CI] | crashed | "
-                  "total progress, final | paper: best (step) | seeds | final step |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        head = ["Exp", "final [95% CI]", "crashed", f"last {window} [95% CI]", "crashed", "total progress, final",
+                "paper: best (step)", "seeds", "final step"]
+        body = []
         for cfg, by_cond in table.items():
             e = by_cond.get(cond)
-            if e is None:
-                continue
-            lines.append(
-                f"| {row_label(cfg)} | {fmt_interval(e['final'])} | {_fmt_share(e['crash_final'])} | "
-                f"{fmt_interval(e['last'])} | {_fmt_share(e['crash_last'])} | "
-                f"{fmt_interval(e['progress_final'], 0)} | {e['best']:.2f} ± {e['best_std']:.2f} "
-                f"({e['best_step']:,}) | {e['seeds']} | {e['final_step']:,} |")
-        lines.append("")
+            if e is not None:
+                body.append([row_label(cfg), fmt_interval(e["final"]), _fmt_share(e["crash_final"]),
+                             fmt_interval(e["last"]), _fmt_share(e["crash_last"]),
+                             fmt_interval(e["progress_final"], 0),
+                             f"{e['best']:.2f} ± {e['best_std']:.2f} ({e['best_step']:,})", e["seeds"],
+                             f"{e['final_step']:,}"])
+        lines += markdown_table(head, body) + [""]
     return "\n".join(lines)
 
 

@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from rararl_jax import power, report, stats
+from rararl_jax.names import CONDITION_LABELS, ordered_configs
+from rararl_jax.rows import is_finite, json_default
 
 README_MARK = ("<!-- Generated from docs/results/ by `python -m rararl_jax.results docs/results "
                "--readme README.md`; edit the generator, not this section. -->")
@@ -34,7 +36,7 @@ def _holds_word(c: Mapping[str, Any]) -> str:
 
 
 def _fmt_wall(v: Any) -> str:
-    if not report.is_finite(v):
+    if not is_finite(v):
         return str(v)
     s = float(v)
     h, rem = divmod(s, 3600)
@@ -49,7 +51,7 @@ def _jsonable(x: Any) -> Any:
         return {k: _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
-    return report._json_default(x) if hasattr(x, "dtype") else x
+    return json_default(x) if hasattr(x, "dtype") else x
 
 
 def write_results_json(out_dir: str | os.PathLike, *, powered: Mapping, claims: Sequence[Mapping],
@@ -59,7 +61,7 @@ def write_results_json(out_dir: str | os.PathLike, *, powered: Mapping, claims: 
     data = {"meta": dict(meta), "conditions": dict(descriptions or {}),
             "powered": power.powered_csv_rows(powered), "claims": _jsonable(list(claims))}
     with open(path, "w", encoding="utf-8") as f:
-        json.dump(data, f, indent=1, default=report._json_default)
+        json.dump(data, f, indent=1, default=json_default)
     return path
 
 
@@ -172,9 +174,9 @@ def _table_lines(table, powered, descriptions, scale, seeds) -> list[str]:
                   "## Table 1, powered, by test condition", "",
                   power.powered_markdown(powered, descriptions=descriptions)]
     lines += ["## Table 1 in the paper's form (best over snapshots)", "",
-              report.table1_markdown(table, report._table1_caption(scale, seeds))]
+              report.table1_markdown(table, report.table1_caption(scale, seeds))]
     if descriptions:
-        lines += ["Test conditions:", ""] + [f"- {report.CONDITION_LABELS.get(c, c)}: {d}"
+        lines += ["Test conditions:", ""] + [f"- {CONDITION_LABELS.get(c, c)}: {d}"
                                              for c, d in descriptions.items()] + [""]
     return lines
 
@@ -219,7 +221,7 @@ def readme_section(results_dir: str | os.PathLike, link: str = "docs/results") -
         lines.append(f"- **{_holds_word(c)}**: {c['claim']} ({_short_claim(c)})")
     lines += ["", "**Table 1, powered**: catastrophe reward per episode, mean of the last three snapshots, "
               "seed mean [95% interval over seeds] · share of episodes with a crash; higher is better. "
-              "Columns: " + "; ".join(f"{report.CONDITION_LABELS.get(k, k)}: {v}"
+              "Columns: " + "; ".join(f"{CONDITION_LABELS.get(k, k)}: {v}"
                                       for k, v in data.get("conditions", {}).items()) + ".", ""]
     powered = _powered_from_csv_rows(data["powered"])
     lines += [power.powered_overview_markdown(powered).rstrip(), "",
@@ -237,7 +239,7 @@ def _powered_from_csv_rows(rows: Sequence[Mapping[str, Any]]) -> dict:
             "last": stats.Interval(r["last"], r["last_lo"], r["last_hi"], n),
             "final": stats.Interval(r["final"], r["final_lo"], r["final_hi"], n),
             "crash_last": r["crash_last"], "crash_final": r["crash_final"]}
-    return {c: out[c] for c in report.ordered_configs(out)}
+    return {c: out[c] for c in ordered_configs(out)}
 
 
 def update_readme(readme: str | os.PathLike, results_dir: str | os.PathLike, link: str = "docs/results") -> str:

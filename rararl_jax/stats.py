@@ -18,11 +18,17 @@ configurations needs.
   two configurations over the seeds they share (a paired bootstrap: seed
   ``s`` of one is compared with seed ``s`` of the other, on the same
   evaluation episodes).
+* :func:`seeds_needed`: how many seeds an undecided difference would need.
+* Ranks: :func:`average_ranks`, Spearman's rho (:func:`spearman`) and its exact
+  one-sided permutation p (:func:`spearman_p`), which the comparison with the
+  paper's Table 1 orders the configurations by (:mod:`rararl_jax.paper_table`).
 """
 
 from __future__ import annotations
 
-from typing import Mapping, NamedTuple, Sequence
+import itertools
+import math
+from typing import Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -30,6 +36,8 @@ EXACT_MAX_N = 6  # 6**6 = 46,656 resamples of 6 values: cheap to enumerate
 RESAMPLES = 20_000
 LEVEL = 0.95
 SEED = 0
+EXACT_PERMUTATIONS_MAX_N = 8  # 8! = 40,320 orderings: enumerated; more: PERMUTATIONS random ones
+PERMUTATIONS = 20_000
 
 
 class Interval(NamedTuple):
@@ -142,5 +150,54 @@ def seeds_needed(values: Sequence[float], level: float = LEVEL, max_seeds: int =
     return int(n[ok[0]]) if ok.size else None
 
 
-__all__ = ["EXACT_MAX_N", "Interval", "LEVEL", "MAX_SEEDS_NEEDED", "bootstrap_interval", "bootstrap_means",
-           "paired_difference", "seeds_needed"]
+# --------------------------------------------------------------------------- ranks
+
+
+def average_ranks(values: Iterable[float]) -> np.ndarray:
+    """Ranks 1..n of ``values`` (1 = the lowest), ties sharing the mean of their ranks."""
+    x = np.asarray(list(values), np.float64)
+    order = np.argsort(x, kind="stable")
+    ranks = np.empty(x.size, np.float64)
+    ranks[order] = np.arange(1, x.size + 1)
+    for v in np.unique(x):
+        tied = x == v
+        ranks[tied] = ranks[tied].mean()
+    return ranks
+
+
+def spearman(a: Iterable[float], b: Iterable[float]) -> float:
+    """Spearman's rank correlation of two equally long sequences (average ranks for ties); NaN if either is constant."""
+    ra, rb = average_ranks(a), average_ranks(b)
+    if ra.size != rb.size:
+        raise ValueError(f"spearman of sequences of lengths {ra.size} and {rb.size}")
+    da, db = ra - ra.mean(), rb - rb.mean()
+    den = math.sqrt(float((da ** 2).sum() * (db ** 2).sum()))
+    return float((da * db).sum() / den) if den > 0 else math.nan
+
+
+def spearman_p(a: Sequence[float], b: Sequence[float]) -> float:
+    """Exact one-sided permutation p-value of Spearman's rho: P(rho(a, permuted b) >= rho(a, b)).
+
+    Every ordering of ``b`` is enumerated for ``n <= EXACT_PERMUTATIONS_MAX_N``
+    (6 configs: 720), else ``PERMUTATIONS`` random ones from a fixed seed.
+    NaN where rho is (a constant sequence).
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    rho = spearman(a, b)
+    if not math.isfinite(rho):
+        return math.nan
+    if a.size <= EXACT_PERMUTATIONS_MAX_N:
+        perms = np.array(list(itertools.permutations(range(a.size))))
+    else:
+        rng = np.random.default_rng(0)
+        perms = np.array([rng.permutation(a.size) for _ in range(PERMUTATIONS)])
+    ra, rb = average_ranks(a), average_ranks(b)
+    da = ra - ra.mean()
+    db = rb[perms] - rb.mean()  # [P, n]
+    rhos = (db * da).sum(axis=1) / math.sqrt(float((da ** 2).sum() * (db[0] ** 2).sum()))
+    return float(np.mean(rhos >= rho - 1e-12))
+
+
+__all__ = ["EXACT_MAX_N", "EXACT_PERMUTATIONS_MAX_N", "Interval", "LEVEL", "MAX_SEEDS_NEEDED", "PERMUTATIONS",
+           "average_ranks", "bootstrap_interval", "bootstrap_means", "paired_difference", "seeds_needed", "spearman",
+           "spearman_p"]

@@ -8,7 +8,8 @@ import pytest
 
 from rararl_jax import claims
 from rararl_jax.claims import FAILS, HOLDS, INCONCLUSIVE, summarize_claims
-from rararl_jax.report import CONFIG_ORDER, PAPER_TABLE1, REFERENCE_ROW
+from rararl_jax.names import CONFIG_ORDER, REFERENCE_ROW
+from rararl_jax.paper_table import PAPER_TABLE1
 
 STEPS = (100, 200, 300, 400)
 SEEDS = (0, 1, 2, 3, 4)

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from rararl_jax import power, report
+from rararl_jax import names, power
 from rararl_jax.stats import Interval
 
 STEPS = (10, 20, 30, 40)
@@ -27,14 +27,14 @@ def make_rows():
                 rows.append({"config": cfg, "seed": seed, "step": step, "condition": "adversarial",
                              "catastrophe": v, "crashed": crash, "total_progress": 100.0 * (seed + 1),
                              "catastrophe_std": 0.0, "episodes": 4})
-    rows += [{"config": report.REFERENCE_ROW, "seed": 0, "step": 0, "condition": "adversarial",
+    rows += [{"config": names.REFERENCE_ROW, "seed": 0, "step": 0, "condition": "adversarial",
               "catastrophe": -7.5, "crashed": 0.75, "total_progress": 50.0, "episodes": 4}]
     return rows
 
 
 def test_powered_table_hand_computed():
     t = power.powered_table(make_rows())
-    assert list(t) == ["dqn", "bsdqn", report.REFERENCE_ROW]
+    assert list(t) == ["dqn", "bsdqn", names.REFERENCE_ROW]
     e = t["dqn"]["adversarial"]
     assert e["final"] == Interval(-1.5, -3.0, 0.0, 2)
     # last three: seed 0 mean(-4, -2, 0) = -2, seed 1 mean(-6, -4, -3) = -13/3
@@ -48,7 +48,7 @@ def test_powered_table_hand_computed():
     b = t["bsdqn"]["adversarial"]
     assert b["final"] == Interval(-2.5, -4.0, -1.0, 2)
     assert (b["best"], b["best_step"]) == (-0.5, 20)  # the best snapshot is not the final one
-    ref = t[report.REFERENCE_ROW]["adversarial"]
+    ref = t[names.REFERENCE_ROW]["adversarial"]
     assert ref["final"] == ref["last"] == Interval(-7.5, -7.5, -7.5, 1)
     assert ref["crash_final"] == 0.75 and ref["seeds"] == 1
 

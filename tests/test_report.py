@@ -1,4 +1,4 @@
-"""Tests for rararl_jax.report and rararl_jax.figures: Table 1 numbers, files and figures."""
+"""Tests for rararl_jax.report, rows, curves and figures: Table 1 numbers, files and figures."""
 
 from __future__ import annotations
 
@@ -10,16 +10,18 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rararl_jax import figures, report
+from rararl_jax import curves, figures, names, report
+from rararl_jax.paper_table import PAPER_TABLE1
+from rararl_jax.rows import curve, load_rows, save_rows, seed_values
 
 STEPS = (1000, 2000, 3000)
 SEEDS = (0, 1)
 # Paper Table 1 values as the true best seed means.
-BASE = report.PAPER_TABLE1
+BASE = PAPER_TABLE1
 # Seed offsets: mean 0, std across seeds (ddof=0) 0.2.
 SEED_OFF = {0: 0.2, 1: -0.2}
 # Step at which each config peaks; other steps are 0.5 and 1.0 lower.
-PEAK = {c: STEPS[i % 3] for i, c in enumerate(report.CONFIG_ORDER)}
+PEAK = {c: STEPS[i % 3] for i, c in enumerate(names.CONFIG_ORDER)}
 
 
 def _cat(cfg, cond, seed, step):
@@ -27,12 +29,12 @@ def _cat(cfg, cond, seed, step):
     return BASE[cfg][cond] - drop + SEED_OFF[seed]
 
 
-def make_rows(configs=report.CONFIG_ORDER, with_td=False):
+def make_rows(configs=names.CONFIG_ORDER, with_td=False):
     rows = []
     for cfg in configs:
         for seed in SEEDS:
             for step in STEPS:
-                for cond in report.PAPER_CONDITIONS:
+                for cond in names.PAPER_CONDITIONS:
                     r = {
                         "config": cfg, "seed": seed, "step": step, "condition": cond,
                         "total_progress": step / 1000 + seed, "pure_progress": step / 2000,
@@ -67,8 +69,8 @@ def test_rows_roundtrip(tmp_path):
     rows = make_rows(configs=("dqn",))
     rows[0]["catastrophe"] = np.float32(-0.5)
     rows[0]["step"] = np.int64(7)
-    p = report.save_rows(rows, tmp_path / "sub" / "rows.jsonl")
-    back = report.load_rows(p)
+    p = save_rows(rows, tmp_path / "sub" / "rows.jsonl")
+    back = load_rows(p)
     assert len(back) == len(rows)
     assert back[0]["catastrophe"] == -0.5 and back[0]["step"] == 7
     assert back[5] == rows[5]
@@ -79,7 +81,7 @@ def test_rows_roundtrip(tmp_path):
 
 def test_table1_hand_computed():
     t = report.table1(make_rows())
-    assert list(t) == list(report.CONFIG_ORDER)
+    assert list(t) == list(names.CONFIG_ORDER)
     # dqn peaks at 1000: seed values -3.0+0.2, -3.0-0.2 -> mean -3.0, std 0.2.
     e = t["dqn"]["random"]
     assert e["step"] == 1000 and e["seeds"] == 2
@@ -88,8 +90,8 @@ def test_table1_hand_computed():
     assert t["bsdqn"]["adversarial"]["step"] == 2000
     assert t["bsdqn"]["adversarial"]["best"] == pytest.approx(-2.5)
     assert t["bsdqnrand"]["none"]["step"] == 3000
-    for cfg in report.CONFIG_ORDER:
-        for cond in report.PAPER_CONDITIONS:
+    for cfg in names.CONFIG_ORDER:
+        for cond in names.PAPER_CONDITIONS:
             assert t[cfg][cond]["best"] == pytest.approx(BASE[cfg][cond])
             assert t[cfg][cond]["std"] == pytest.approx(0.2)
             assert t[cfg][cond]["step"] == PEAK[cfg]
@@ -117,7 +119,7 @@ def test_table1_missing_configs_and_conditions_omitted():
     t = report.table1(rows)
     assert set(t) == {"dqn", "bsdqnadv"}
     assert set(t["bsdqnadv"]) == {"none", "adversarial"}
-    assert set(t["dqn"]) == set(report.PAPER_CONDITIONS)
+    assert set(t["dqn"]) == set(names.PAPER_CONDITIONS)
 
 
 def test_write_table1(tmp_path):
@@ -131,7 +133,7 @@ def test_write_table1(tmp_path):
             in text)
     assert len(re.findall(r"\*\*-?\d", text)) == 3  # one bold cell per column
     # Row order follows CONFIG_ORDER.
-    pos = [text.index(f"| {c} |") for c in report.CONFIG_ORDER]
+    pos = [text.index(f"| {c} |") for c in names.CONFIG_ORDER]
     assert pos == sorted(pos)
     with open(csv_path, newline="") as f:
         recs = list(csv.DictReader(f))
@@ -177,12 +179,12 @@ def test_learning_curves_single_seed(tmp_path):
 
 
 def test_curve_band_uses_episode_std_for_single_seed():
-    by_step = report.seed_values(make_rows(configs=("dqn",)), "catastrophe", "none")["dqn"]
-    _, mean, band, n = report.curve(by_step)
+    by_step = seed_values(make_rows(configs=("dqn",)), "catastrophe", "none")["dqn"]
+    _, mean, band, n = curve(by_step)
     np.testing.assert_allclose(band, 0.2)
     np.testing.assert_array_equal(n, 2)
     one = {st: {0: v[0]} for st, v in by_step.items()}
-    _, mean1, band1, _ = report.curve(one)
+    _, mean1, band1, _ = curve(one)
     np.testing.assert_allclose(band1, 0.3)
     np.testing.assert_allclose(mean1, mean + 0.2)
 
@@ -220,10 +222,10 @@ def test_table1_with_the_fixed_references():
     rows = make_rows(configs=("dqn", "bsdqn"))
     rows += [dict(r, condition="wall_seeker", catastrophe=r["catastrophe"] - 1.0)
              for r in rows if r["condition"] == "adversarial"]
-    rows += [{"config": report.REFERENCE_ROW, "seed": 0, "step": 0, "condition": c, "catastrophe": 5.0}
+    rows += [{"config": names.REFERENCE_ROW, "seed": 0, "step": 0, "condition": c, "catastrophe": 5.0}
              for c in ("none", "random", "adversarial", "wall_seeker")]
     t = report.table1(rows)
-    assert list(t) == ["dqn", "bsdqn", report.REFERENCE_ROW]
+    assert list(t) == ["dqn", "bsdqn", names.REFERENCE_ROW]
     assert list(t["dqn"]) == ["none", "random", "adversarial", "wall_seeker"]
     md = report.table1_markdown(t)
     assert "| Exp | No Perturb | Random Perturb | Adv. Perturb | Wall seeker |" in md
@@ -290,7 +292,7 @@ def test_training_figure_without_an_adversary_keeps_four_panels():
     rows = [{k: v for k, v in r.items() if not k.startswith("adversary")} for r in _metric_rows(adversary=False)]
     no_turns = [{**r, "random_steps": 0} for r in rows]
     fig = figures.training_figure(no_turns)
-    assert [a.get_title() for a in fig.axes if a.axison] == [label for _, label in figures._TRAINING_PANELS]
+    assert [a.get_title() for a in fig.axes if a.axison] == [label for _, label in curves._TRAINING_PANELS]
     fig = figures.training_figure(rows, xi=4000)  # random perturbation: its share, no adversary loss
     titles = [a.get_title() for a in fig.axes if a.axison]
     assert "random perturbation's share of turns" in titles and "adversary TD loss" not in titles

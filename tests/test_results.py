@@ -8,7 +8,7 @@ import re
 from rararl_jax import power, report, results
 from rararl_jax.cli import results_main
 from rararl_jax.claims import summarize_claims
-from rararl_jax.report import CONFIG_ORDER
+from rararl_jax.names import CONFIG_ORDER
 
 # A reproduction in which every claim holds: catastrophe reward per config, per condition.
 VALUES = {cfg: {"none": -0.1 * i, "random": -1.0 - 0.1 * i, "adversarial": -2.0 - 0.2 * i}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -103,3 +104,13 @@ def test_seeds_needed_is_the_first_n_whose_t_interval_excludes_zero():
     y = rng.normal(size=18)
     y = (y - y.mean()) / y.std(ddof=1) * 2.0 + 1.0
     assert stats.bootstrap_interval(y).lo > 0
+
+
+def test_spearman_and_its_exact_p():
+    assert stats.spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert stats.spearman([1, 2, 3, 4], [4, 3, 2, 1]) == pytest.approx(-1.0)
+    assert list(stats.average_ranks([5.0, 1.0, 5.0, 2.0])) == [3.5, 1.0, 3.5, 2.0]
+    assert math.isnan(stats.spearman([1, 2, 3], [7, 7, 7]))
+    assert stats.spearman_p(range(6), range(6)) == pytest.approx(1 / 720)
+    assert stats.spearman_p(range(6), range(6)[::-1]) == pytest.approx(1.0)
+    assert 0.3 < stats.spearman_p([1, 2, 3, 4, 5, 6], [2, 1, 4, 3, 6, 5][::-1]) < 1.0
