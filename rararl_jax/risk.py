@@ -46,17 +46,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from rararl_jax import evaluate as ev
-from rararl_jax import report, rollout, schedule, stats
+from rararl_jax import names, rollout, schedule, stats
 from rararl_jax._xla import jit
 from rararl_jax.agent import ensemble
 from rararl_jax.rundir import RunDir
 
-CONFIGS = report.CONFIG_ORDER
+CONFIGS = names.CONFIG_ORDER
 ADV_SOURCE = "bsdqnadvriskaverse"  # whose final adversary (seed 0) is the ``adversarial`` condition
 ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")  # whose own adversaries' variance is scored
 RISK_AVERSE_CONFIGS = ("bsdqnrandriskaverse", "bsdqnadvriskaverse")  # compared with BASELINE
 BASELINE = "bsdqn"
-CONDITIONS = report.PAPER_CONDITIONS
+CONDITIONS = names.PAPER_CONDITIONS
 OWN = "own adversary"  # the adversary's condition: each seed against its own run's protagonist
 HORIZONS = (10, 30)
 EPISODE_CONFIGS = ("bsdqn", "bsdqnadvriskaverse")  # the variance-along-an-episode figure
