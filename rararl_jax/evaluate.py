@@ -57,7 +57,6 @@ from rararl_jax.episodes import EVAL_SEED, EpisodeMetrics, Recording, run_episod
 from rararl_jax.rollout import Actor, random_actor, scripted_actor  # re-exported: the evaluator's actors
 from rararl_jax.rundir import RunDir, RunError
 
-CONDITIONS = ("none", "random", "adversarial")
 # Scripted adversaries usable wherever a trained one is (``--adversary NAME``).
 SCRIPTED_ADVERSARIES = {"wall_seeker": scripted.wall_seeker}
 # Scripted policies that can take either side of an evaluation.
@@ -444,7 +443,7 @@ def format_table(rows: Sequence[dict]) -> str:
 
 
 __all__ = [
-    "Actor", "CONDITIONS", "EVAL_SEED", "EpisodeMetrics", "Evaluator", "REFERENCE_DRIVER", "Recording",
+    "Actor", "EVAL_SEED", "EpisodeMetrics", "Evaluator", "REFERENCE_DRIVER", "Recording",
     "SCRIPTED_ADVERSARIES", "SCRIPTED_POLICIES", "Side", "TrainedAgent", "adversary_actor", "describe",
     "describe_adversary", "evaluate_actors", "evaluate_reference", "evaluate_run", "evaluation_env",
     "final_adversary", "format_table", "is_scripted", "load_adversary", "network_actor", "random_actor",

@@ -68,7 +68,7 @@ import jax
 
 from rararl_jax import build
 from rararl_jax import evaluate as ev
-from rararl_jax import figures, filmstrip, power, report, results, risk
+from rararl_jax import figures, filmstrip, names, paper_table, power, report, results, risk
 from rararl_jax._xla import enable_compilation_cache
 from rararl_jax.claims import summarize_claims
 from rararl_jax.config import ConfigError, load_config
@@ -224,7 +224,7 @@ def plan_seeds(runs: Path, name: str, config: Any, seeds: int,
 
 
 def train_all(scale: str, seeds: int, out: Path, overrides: Sequence[str] = (),
-              configs: Sequence[str] = report.CONFIG_ORDER, log: Callable[[str], None] = print,
+              configs: Sequence[str] = names.CONFIG_ORDER, log: Callable[[str], None] = print,
               clock: WallClock | None = None, cpu_devices: int | None = None) -> bool:
     """Train every config's ``seeds`` seeds into ``out/runs``: complete runs reused, partial ones resumed.
 
@@ -318,12 +318,12 @@ def evaluate_all(runs: Path, perturbers: dict[str, Any], cache: Path, *, perturb
     cached per run and snapshot (``cache/RUN/STEP.json``)."""
     rows = []
     extra = {k: v for k, v in perturbers.items() if k != "adversarial"}
-    for name in report.CONFIG_ORDER:
+    for name in names.CONFIG_ORDER:
         for run_dir in seed_runs(runs, name):  # NAME, then any runs that added seeds: rows carry their seeds
             rows += ev.evaluate_run(run_dir.path, perturbers["adversarial"], attackers=extra,
                                     perturb_every=perturb_every, cache=cache / run_dir.path.name, log=log,
                                     td_conditions=("adversarial",) if name in ADV_CONFIGS else ())
-    config = RunDir(runs / report.CONFIG_ORDER[0]).config()
+    config = RunDir(runs / names.CONFIG_ORDER[0]).config()
     rows += ev.evaluate_reference(config, perturbers["adversarial"], attackers=extra, perturb_every=perturb_every,
                                   cache=cache / f"{ev.REFERENCE_DRIVER}.json", log=log)
     return rows
@@ -349,7 +349,7 @@ def write_report(out: Path, rows: list[dict], *, xi: int, runs: Path, adversary:
     figs["filmstrip"] = strip["path"]
     claims = summarize_claims(learned)
     powered = power.powered_table(rows)
-    pages = {"Table 1 beside the paper's": report.write_paper_comparison(rows, out, powered=powered,
+    pages = {"Table 1 beside the paper's": paper_table.write_paper_comparison(rows, out, powered=powered,
                                   note=f"Scale `{meta['scale']}`, {meta['seeds']} seeds; adversary: "
                                        f"{ev.describe_adversary(adversary, ADV_SOURCE)}.")}
     if perturb_every is None:  # the main pass: the paper's mechanism, tested on the same final snapshots
@@ -410,7 +410,7 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     clock = WallClock(out / "wall.json")
     clock.phase("setup")
     available = reference_available(scale, overrides)
-    configs = report.CONFIG_ORDER + ((REFERENCE_ATTACKER,) if available else ())
+    configs = names.CONFIG_ORDER + ((REFERENCE_ATTACKER,) if available else ())
     if not train_all(scale, seeds, out, overrides, configs, log=log, clock=clock, cpu_devices=cpu_devices):
         clock.tick()
         return None

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from rararl_jax import evaluate as ev
+from rararl_jax import names
 from rararl_jax.cli import evaluate_main
 from rararl_jax.build import build_env
 from rararl_jax.config import load_config
@@ -113,10 +114,10 @@ def test_evaluate_cli_on_a_trained_run(smoke_runs, capsys):
     rc = evaluate_main([str(run), "--adversary", str(smoke_runs / "bsdqnadvriskaverse")])
     assert rc == 0
     out = capsys.readouterr().out
-    for cond in ev.CONDITIONS:
+    for cond in names.PAPER_CONDITIONS:
         assert cond in out
     rows = json.loads((run / "eval.json").read_text())
-    assert {r["condition"] for r in rows} == set(ev.CONDITIONS)
+    assert {r["condition"] for r in rows} == set(names.PAPER_CONDITIONS)
     assert all(np.isfinite(r["catastrophe"]) for r in rows)
 
 
