@@ -31,7 +31,7 @@ import numpy as np
 
 from rararl_jax import build, reproduce
 from rararl_jax.config import load_config
-from rararl_jax.report import CONFIG_ORDER
+from rararl_jax.names import CONFIG_ORDER
 from rararl_jax.env import STATE_OBS_SIZE
 from rararl_jax.rundir import RunDir
 

@@ -15,7 +15,7 @@ import pytest
 from rararl_jax import evaluate as ev
 from rararl_jax import reproduce as rp
 from rararl_jax.cli import reproduce_main
-from rararl_jax.report import CONDITION_ORDER, CONFIG_ORDER, REFERENCE_ROW
+from rararl_jax.names import CONDITION_ORDER, CONFIG_ORDER, REFERENCE_ROW
 from rararl_jax.rundir import RunDir
 
 RETRAINED = ("bsdqnadv", "bsdqnadvriskaverse")

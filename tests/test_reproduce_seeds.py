@@ -15,7 +15,7 @@ from rararl_jax import sweep
 from rararl_jax.config import ConfigError, load_config
 from rararl_jax.rundir import RunDir, RunError
 
-ONLY = ("dqn",)  # the first of report.CONFIG_ORDER: evaluate_all skips configs without runs
+ONLY = ("dqn",)  # the first of names.CONFIG_ORDER: evaluate_all skips configs without runs
 
 
 class Killed(Exception):
