@@ -14,7 +14,10 @@ A run is described by one :class:`Config`, built in three layers:
 
 and finally ``--set section.key=value`` overrides. Every layer is validated
 the same way: unknown sections or keys and wrong types raise
-:class:`ConfigError` with one line naming the key and what is allowed.
+:class:`ConfigError` with one line naming the key and what is allowed. How one
+layer is read and applied (YAML, ``--set`` parsing, the checked update) is
+:mod:`rararl_jax.config_layers`; the checks of values that a field's type
+cannot express are :mod:`rararl_jax.config_checks`.
 
 All step counts count environment steps summed over the parallel envs, as the
 paper's single env counted them (DESIGN.md Sec. 5).
@@ -25,14 +28,14 @@ from __future__ import annotations
 import dataclasses
 import importlib.resources
 import math
-import re
 import typing
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
 
-from rararl_jax.config_checks import ConfigError, coerce as _coerce, validate
+from rararl_jax.config_checks import ConfigError, validate
+from rararl_jax.config_layers import apply_updates, parse_override, read_yaml, to_dict  # the last two re-exported
 
 CONFIG_NAMES = (
     "dqn",
@@ -227,16 +230,6 @@ class Config:
         return max(1, math.ceil(self.train.total_steps / per_chunk))
 
 
-_SECTIONS = {
-    "env": EnvConfig,
-    "protagonist": AgentConfig,
-    "adversary": AgentConfig,
-    "schedule": ScheduleConfig,
-    "train": TrainConfig,
-    "eval": EvalConfig,
-}
-_TOP_KEYS = ("name", "scale", "seed")
-
 # Fields a scale preset may set: sizes only, never the algorithm.
 SCALE_KEYS = frozenset(
     {
@@ -279,99 +272,6 @@ SCALE_KEYS = frozenset(
 )
 
 
-def _field_types(cls: type) -> dict[str, Any]:
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
-
-
-def _apply(config: Config, updates: Mapping[str, Any], *, source: str,
-           allowed: frozenset[str] | None = None) -> Config:
-    """Apply a nested mapping of updates to ``config``, validating every key."""
-    if not isinstance(updates, Mapping):
-        raise ConfigError(f"{source}: expected a mapping of sections, got {type(updates).__name__}")
-    top: dict[str, Any] = {}
-    for section, body in updates.items():
-        if section in _TOP_KEYS:
-            tp = _field_types(Config)[section]
-            if allowed is not None and section not in allowed:
-                raise ConfigError(f"{source}: key '{section}' may not be set here")
-            top[section] = _coerce(section, tp, body)
-            continue
-        if section not in _SECTIONS:
-            raise ConfigError(
-                f"{source}: unknown config section '{section}'; allowed: "
-                f"{', '.join(_TOP_KEYS + tuple(_SECTIONS))}"
-            )
-        if not isinstance(body, Mapping):
-            raise ConfigError(f"{source}: section '{section}' must be a mapping of keys")
-        cls = _SECTIONS[section]
-        types_ = _field_types(cls)
-        changes = {}
-        for key, value in body.items():
-            full = f"{section}.{key}"
-            if key not in types_:
-                raise ConfigError(
-                    f"{source}: unknown config key '{full}'; allowed in '{section}': "
-                    f"{', '.join(types_)}"
-                )
-            if allowed is not None and full not in allowed:
-                raise ConfigError(
-                    f"{source}: key '{full}' is not a size and may not be set by a scale preset"
-                )
-            changes[key] = _coerce(full, types_[key], value)
-        top[section] = dataclasses.replace(getattr(config, section), **changes)
-    return dataclasses.replace(config, **top)
-
-
-class _Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that also reads YAML 1.2 floats such as ``3e-4``.
-
-    PyYAML follows YAML 1.1, where a float needs a dot (``3.0e-4``), so
-    ``3e-4`` would load as the string ``'3e-4'``. The extra resolver is
-    registered on this subclass only; ``yaml.safe_load`` elsewhere is unchanged.
-    """
-
-
-_Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
-    list("-+0123456789."),
-)
-
-
-def _load_yaml(text: str) -> Any:
-    return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader subclass)
-
-
-def _read_yaml(path: Any) -> dict[str, Any]:
-    try:
-        data = _load_yaml(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
-    return data or {}
-
-
-def parse_override(text: str) -> dict[str, Any]:
-    """Turn ``section.key=value`` into a nested update; the value is parsed as YAML.
-
-    Raises:
-      ConfigError: if the text is not of that form.
-    """
-    if "=" not in text:
-        raise ConfigError(f"--set expects section.key=value, got {text!r}")
-    path, raw = text.split("=", 1)
-    parts = path.strip().split(".")
-    if not all(parts) or len(parts) > 2:
-        raise ConfigError(f"--set expects section.key=value, got {text!r}")
-    try:
-        value = _load_yaml(raw) if raw.strip() else ""
-    except yaml.YAMLError:
-        value = raw
-    if len(parts) == 1:
-        return {parts[0]: value}
-    return {parts[0]: {parts[1]: value}}
-
-
 def load_config(name: str, scale: str = "paper", overrides: typing.Sequence[str] = (),
                 seed: int | None = None) -> Config:
     """Build the validated :class:`Config` for ``name`` at ``scale`` with ``--set`` overrides.
@@ -390,12 +290,12 @@ def load_config(name: str, scale: str = "paper", overrides: typing.Sequence[str]
     if scale not in SCALE_NAMES:
         raise ConfigError(f"unknown scale '{scale}'; allowed: {', '.join(SCALE_NAMES)}")
     config = Config(name=name, scale=scale)
-    algo = _read_yaml(CONFIG_DIR / f"{name}.yaml")
-    config = _apply(config, algo, source=f"configs/{name}.yaml")
-    preset = _read_yaml(CONFIG_DIR / "scales" / f"{scale}.yaml")
-    config = _apply(config, preset, source=f"configs/scales/{scale}.yaml", allowed=SCALE_KEYS)
+    algo = read_yaml(CONFIG_DIR / f"{name}.yaml")
+    config = apply_updates(config, algo, source=f"configs/{name}.yaml")
+    preset = read_yaml(CONFIG_DIR / "scales" / f"{scale}.yaml")
+    config = apply_updates(config, preset, source=f"configs/scales/{scale}.yaml", allowed=SCALE_KEYS)
     for text in overrides:
-        config = _apply(config, parse_override(text), source=f"--set {text}")
+        config = apply_updates(config, parse_override(text), source=f"--set {text}")
     if seed is not None:
         config = dataclasses.replace(config, seed=seed)
     return validate(config)
@@ -408,26 +308,13 @@ def override(config: Config, overrides: typing.Sequence[str]) -> Config:
       ConfigError: unknown key, wrong type or impossible value.
     """
     for text in overrides:
-        config = _apply(config, parse_override(text), source=f"--set {text}")
+        config = apply_updates(config, parse_override(text), source=f"--set {text}")
     return validate(config)
-
-
-def to_dict(config: Config) -> dict[str, Any]:
-    """Plain nested dict of ``config`` (tuples as lists), for YAML/JSON."""
-
-    def plain(obj: Any) -> Any:
-        if dataclasses.is_dataclass(obj):
-            return {f.name: plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-        if isinstance(obj, tuple):
-            return [plain(v) for v in obj]
-        return obj
-
-    return plain(config)
 
 
 def from_dict(data: Mapping[str, Any]) -> Config:
     """Inverse of :func:`to_dict`, validated (used when resuming a run)."""
-    return validate(_apply(Config(), data, source="saved config"))
+    return validate(apply_updates(Config(), data, source="saved config"))
 
 
 def save_config(config: Config, path: str | Path) -> None:
@@ -437,7 +324,7 @@ def save_config(config: Config, path: str | Path) -> None:
 
 def load_saved_config(path: str | Path) -> Config:
     """Read a config written by :func:`save_config`."""
-    return from_dict(_read_yaml(Path(path)))
+    return from_dict(read_yaml(Path(path)))
 
 
 __all__ = [
