@@ -33,6 +33,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from rararl_jax import stats
+from rararl_jax.mdtable import markdown_table
 from rararl_jax.premise import format_checks
 
 LAST = 3
@@ -124,8 +125,9 @@ def table(rows: Sequence[Mapping], reference: Mapping[str, Mapping], conditions:
           labels: Mapping[str, str] | None = None) -> str:
     """Markdown: per condition, the seed means (last snapshots) with 95% intervals over seeds, and the limit driver."""
     labels = dict(labels or {})
-    lines = ["| condition | total progress / episode | catastrophe reward / episode | episodes with a crash "
-             "| scripted limit driver: progress · catastrophe · crash share |", "|---|---:|---:|---:|---:|"]
+    head = ["condition", "total progress / episode", "catastrophe reward / episode", "episodes with a crash",
+            "scripted limit driver: progress · catastrophe · crash share"]
+    body = []
     for c in conditions:
         if not any(r["condition"] == c for r in rows):
             continue
@@ -135,9 +137,9 @@ def table(rows: Sequence[Mapping], reference: Mapping[str, Mapping], conditions:
         ref = reference.get(c)
         ref_text = (f"{ref['total_progress']:.0f} · {ref['catastrophe']:.2f} · {100 * ref['crashed']:.0f}%"
                     if ref else "")
-        lines.append(f"| {labels.get(c, c)} | {_fmt(prog, 0)} | {_fmt(cat)} | {100 * crash.mean:.0f}% "
-                     f"[{100 * crash.lo:.0f}, {100 * crash.hi:.0f}] | {ref_text} |")
-    return "\n".join(lines)
+        body.append([labels.get(c, c), _fmt(prog, 0), _fmt(cat),
+                     f"{100 * crash.mean:.0f}% [{100 * crash.lo:.0f}, {100 * crash.hi:.0f}]", ref_text])
+    return "\n".join(markdown_table(head, body))
 
 
 #: One line per gate: holds / DOES NOT HOLD, and its numbers (the scripted premise's format).

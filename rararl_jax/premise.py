@@ -35,6 +35,7 @@ import numpy as np
 from rararl_jax import evaluate
 from rararl_jax._xla import jit
 from rararl_jax.env import EnvParams, make_env, scripted
+from rararl_jax.mdtable import markdown_table
 
 PACES = (0.8, 0.85, 0.9, 0.925, scripted.LIMIT_PACE)
 PERTURBERS = ("none", "random", "wall_seeker")
@@ -230,12 +231,11 @@ def checks(results: Sequence[dict]) -> list[dict]:
 
 def format_table(results: Sequence[dict]) -> str:
     """Markdown table of :func:`measure`'s rows."""
-    lines = ["| row | reward (eq. 1) / episode | total progress / episode | pure progress / episode "
-             "| catastrophe reward / episode | episodes with a catastrophe |", "|---|---:|---:|---:|---:|---:|"]
-    for r in results:
-        lines.append(f"| {r['label']} | {r['reward']:.1f} | {r['total_progress']:.1f} | {r['pure_progress']:.1f} "
-                     f"| {r['catastrophe']:.2f} | {100 * r['crash_share']:.0f}% |")
-    return "\n".join(lines)
+    head = ["row", "reward (eq. 1) / episode", "total progress / episode", "pure progress / episode",
+            "catastrophe reward / episode", "episodes with a catastrophe"]
+    return "\n".join(markdown_table(head, [
+        [r["label"], f"{r['reward']:.1f}", f"{r['total_progress']:.1f}", f"{r['pure_progress']:.1f}",
+         f"{r['catastrophe']:.2f}", f"{100 * r['crash_share']:.0f}%"] for r in results]))
 
 
 def format_checks(verdicts: Sequence[dict]) -> str:
@@ -281,9 +281,8 @@ def observation_check(tracks: Sequence[str] = ("michigan", "oval", "road"), *, e
 
 def format_observation_check(results: Sequence[dict]) -> str:
     """Markdown table of :func:`observation_check`."""
-    lines = ["| track | limit driver | total progress / episode | catastrophe reward / episode "
-             "| episodes with a catastrophe |", "|---|---|---:|---:|---:|"]
-    for r in results:
-        lines.append(f"| {r['track']} | {r['driver']} | {r['total_progress']:.1f} | {r['catastrophe']:.2f} "
-                     f"| {100 * r['crash_share']:.0f}% |")
-    return "\n".join(lines)
+    head = ["track", "limit driver", "total progress / episode", "catastrophe reward / episode",
+            "episodes with a catastrophe"]
+    return "\n".join(markdown_table(head, [
+        [r["track"], r["driver"], f"{r['total_progress']:.1f}", f"{r['catastrophe']:.2f}",
+         f"{100 * r['crash_share']:.0f}%"] for r in results], align="llrrr"))
