@@ -5,8 +5,8 @@ The trainer, the evaluator and the benchmarks all build from a
 disagree about what a config means.
 
 Agents are data. An :class:`AgentSpec` is the static description of one agent
-taking turns: its actor id, its risk sign (eq. 1: -1, risk-averse; eq. 2: +1,
-risk-seeking), its epsilon schedule, and either a network and optimiser (a
+taking turns: its actor id, its risk sign (-1, risk-averse: eq:computeq1; +1, risk-seeking:
+eq:computeq2), its epsilon schedule, and either a network and optimiser (a
 learning agent) or a fixed :class:`~rararl_jax.rollout.Actor` (a policy that
 acts but never learns: the random perturber, or a scripted driver).
 :func:`agents` gives a config's protagonist and perturber. What may differ
@@ -76,7 +76,7 @@ class AgentSpec:
     Attributes:
       name: ``"protagonist"``, ``"adversary"`` or ``"random"`` (:data:`schedule.ACTOR_NAMES`).
       actor_id: ``schedule.PROTAGONIST``, ``ADVERSARY`` or ``RANDOM``.
-      risk_sign: ``ensemble.RISK_AVERSE`` (eq. 1) or ``RISK_SEEKING`` (eq. 2).
+      risk_sign: ``ensemble.RISK_AVERSE`` (eq:computeq1) or ``RISK_SEEKING`` (eq:computeq2).
       config: the agent's config section (learning agents).
       network, optimizer: the ensemble Q network and its Adam (learning agents).
       epsilon: the exploration schedule (learning agents).
@@ -155,7 +155,7 @@ class AgentHParams:
     """One learning agent's sweepable values (float32 scalars, or [S] with a seed axis)."""
 
     risk_lambda: Array
-    """lambda of eq. (1)/(2)."""
+    """lambda of eq:computeq1 / eq:computeq2."""
     mask_rate: Array
     """Poisson rate of the bootstrap mask."""
 

@@ -76,7 +76,7 @@ class AgentConfig:
     num_heads: int = 10
     """k, the number of Q heads (``dqn`` uses 1)."""
     risk_lambda: float = 0.0
-    """lambda in eqs. (1)/(2): protagonist Q - lambda Var, adversary Q + lambda Var."""
+    """lambda in eq:computeq1 / eq:computeq2: protagonist Q - lambda Var, adversary Q + lambda Var."""
     learning_rate: float = 1e-4
     """Adam learning rate."""
     adam_eps: float = 1e-8

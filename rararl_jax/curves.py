@@ -176,7 +176,7 @@ def plot_td_credit(
 ) -> str | None:
     """Cumulative temporal value differences TD_P and TD_A over training (appendix).
 
-    TD_P / TD_A (eqs. vdiff_pro / vdiff_adv) are the per-episode sums of
+    TD_P / TD_A (``vdiff_pro`` / ``vdiff_adv``) are the per-episode sums of
     ``V(s_{i+1}) - V(s_i)`` over protagonist / adversary steps. Two subplots,
     one line per config that has ``td_p``/``td_a`` rows (seed mean, band as in
     ``plot_learning_curves``).

@@ -107,7 +107,7 @@ def measure(table_rows: Sequence[Row] | None = None, *, episodes: int = 128, max
     take ``params`` with :data:`OLD_WALL` set.
 
     Returns:
-      One dict per row: the row's fields and ``reward`` (eq. 1), ``total_progress``,
+      One dict per row: the row's fields and ``reward`` (eq:reward1), ``total_progress``,
       ``pure_progress``, ``catastrophe`` (means per episode) and ``crash_share``
       (the share of episodes with a catastrophe).
     """
@@ -156,7 +156,7 @@ MAX_LIMIT_CRASH = 0.30
 SEEKER_FACTOR = 2.0
 REFLEX_COST = 0.05
 MAX_CLIFF = 0.20
-# The wall rider earns at least RIDER_COST less reward (eq. 1) than the limit driver (issue #20).
+# The wall rider earns at least RIDER_COST less reward (eq:reward1) than the limit driver (issue #20).
 RIDER_COST = 0.20
 
 

@@ -11,7 +11,7 @@ condition), as written by the evaluator::
 The metrics are per-episode means over the evaluation episodes of that snapshot
 (``*_std`` their std over episodes); ``crashed`` is the share of those episodes
 with a catastrophe step; ``td_p`` / ``td_a`` are the appendix's cumulative
-temporal value differences TD_P / TD_A, eqs. ``vdiff_pro`` / ``vdiff_adv``. The
+temporal value differences TD_P / TD_A (``vdiff_pro`` / ``vdiff_adv``). The
 scripted limit driver, a fixed reference, has rows with ``config`` =
 ``names.REFERENCE_ROW`` and one step (0) and seed (0).
 

@@ -96,8 +96,8 @@ class EnvParams:
       wall_spin: yaw rate (rad/s) the impact gives the car, nose toward the wall.
       stuck_speed: speed below which the car counts as stuck (m/s).
       stuck_angle: |angle to road| above which the car counts as stuck (rad).
-      beta: reward scale beta of eqs. (1)-(3) (per m/s).
-      r_cat: catastrophe reward r_cat of eq. (1).
+      beta: reward scale beta of eq:reward1, eq:reward2 and eq:reward3 (per m/s).
+      r_cat: catastrophe reward r_cat of eq:reward1.
       start_speed_min, start_speed_max: uniform start speed range (m/s).
       start_offset: start |p| is uniform in [-start_offset, start_offset] (m).
       start_angle: start angle to the road is uniform in +-start_angle (rad).
