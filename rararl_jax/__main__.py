@@ -1,5 +1,6 @@
 """``python -m rararl_jax`` is ``python -m rararl_jax.train``."""
 
-from rararl_jax.cli import train_main
+from rararl_jax.cliutil import exit_with
+from rararl_jax.train_cli import main
 
-raise SystemExit(train_main())
+exit_with(main)

@@ -462,7 +462,8 @@ def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[st
     return index
 
 
-if __name__ == "__main__":  # ``python -m rararl_jax.reproduce``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import exit_with, reproduce_main
+if __name__ == "__main__":  # ``python -m rararl_jax.reproduce``: the CLI is rararl_jax.reproduce_cli
+    from rararl_jax.cliutil import exit_with
+    from rararl_jax.reproduce_cli import main
 
-    exit_with(reproduce_main)
+    exit_with(main)

@@ -258,7 +258,8 @@ def update_readme(readme: str | os.PathLike, results_dir: str | os.PathLike, lin
 
 __all__ = ["README_MARK", "readme_section", "update_readme", "write_index", "write_results_json"]
 
-if __name__ == "__main__":  # ``python -m rararl_jax.results``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import exit_with, results_main
+if __name__ == "__main__":  # ``python -m rararl_jax.results``: the CLI is rararl_jax.results_cli
+    from rararl_jax.cliutil import exit_with
+    from rararl_jax.results_cli import main
 
-    exit_with(results_main)
+    exit_with(main)

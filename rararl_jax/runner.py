@@ -4,16 +4,22 @@
 and ``reproduce`` call too. What it writes, and where, is
 :class:`rararl_jax.rundir.RunDir`'s business.
 
-Ctrl-C finishes the running chunk, saves a checkpoint and exits; a second
-Ctrl-C stops at once (the previous checkpoint stays intact).
+Ctrl-C or SIGTERM finishes the running chunk, saves a checkpoint and stops
+(:attr:`RunResult.stopped_by`; the command then exits with 130 or 143); a second
+signal stops at once, and so does a SIGTERM's grace time running out (the
+previous checkpoint stays intact; :mod:`rararl_jax.signals`).
+
+Besides metrics.jsonl and TensorBoard, every chunk's metrics rows go to the
+*row sinks* of :func:`row_sinks` (e.g. :class:`rararl_jax.tracking.WandbLog`):
+the runner only calls their ``write(rows)`` and ``close()``, and imports none.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import contextlib
+import contextvars
 import math
-import signal
-import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -22,16 +28,11 @@ import jax
 import numpy as np
 
 from rararl_jax import build, schedule, sweep, tblog
-from rararl_jax._xla import (
-    CacheWatch,
-    default_cache_dir,
-    enable_compilation_cache,
-    program_cached,
-    program_fingerprint,
-    remember_program,
-)
+from rararl_jax._xla import enable_compilation_cache, program_cached
+from rararl_jax.compiling import chunk_fingerprint, compile_chunk, startup_line  # re-exported
 from rararl_jax.config import Config, ConfigError, override, parse_override, validate
 from rararl_jax.rundir import RunDir, RunError, final_step
+from rararl_jax.signals import Interrupt
 from rararl_jax.train import AGENT_NAMES, TrainState, make_train, summarize_chunk
 
 
@@ -79,33 +80,24 @@ class RunResult:
     interrupted: bool
     chunks_done: int
     complete: bool = False  # resumed a run that had already finished: nothing compiled or trained
+    stopped_by: int | None = None  # the signal (SIGINT, SIGTERM) that stopped it after a chunk, if any
 
 
-class _Interrupt:
-    """SIGINT handler: the first Ctrl-C asks the loop to stop after this chunk."""
+RowSinks = Callable[[Config, RunDir, int], Sequence[Any]]
+"""``(config, run directory, purge step or None) -> sinks``, each with ``write(rows)`` and ``close()``."""
+_ROW_SINKS: contextvars.ContextVar[tuple[RowSinks, ...]] = contextvars.ContextVar("row_sinks", default=())
 
-    def __init__(self, log: Callable[[str], None]):
-        self.requested = False
-        self._log = log
-        self._old = None
 
-    def __enter__(self):
-        try:
-            self._old = signal.signal(signal.SIGINT, self._handle)
-        except ValueError:  # not the main thread (e.g. some notebook runners)
-            self._old = None
-        return self
-
-    def _handle(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        self._log("Ctrl-C: finishing this chunk, then saving a checkpoint (Ctrl-C again to abort)")
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-        return False
+@contextlib.contextmanager
+def row_sinks(factory: RowSinks):
+    """Within the block, every :func:`run` also hands its metrics rows to ``factory(config, run_dir, purge)``'s
+    sinks (``purge``: a resumed run's first step after its checkpoint, else None). How ``--wandb`` reaches
+    the runs that ``reproduce`` trains without the runner importing a tracker."""
+    token = _ROW_SINKS.set(_ROW_SINKS.get() + (factory,))
+    try:
+        yield
+    finally:
+        _ROW_SINKS.reset(token)
 
 
 def policy_params(state: TrainState) -> dict[str, Any]:
@@ -256,99 +248,6 @@ def _open(config: Config | None, run: RunDir, resume: bool, num_seeds: int | Non
     return config, num_seeds, first_seed
 
 
-def _in_thread(fn: Callable[[], Any]) -> Any:
-    """``fn()``, run in a worker thread so that a Ctrl-C reaches the main thread at once.
-
-    A long XLA compile holds the main thread in C++, where Python only sees a
-    Ctrl-C once it returns; waiting on a thread instead raises the
-    KeyboardInterrupt right away (the CLI then exits; the abandoned compile
-    thread is a daemon and dies with the process).
-    """
-    box: dict[str, Any] = {}
-
-    def target() -> None:
-        try:
-            box["value"] = fn()
-        except BaseException as err:  # noqa: BLE001 (re-raised in the caller's thread)
-            box["error"] = err
-
-    worker = threading.Thread(target=target, name="rararl-compile", daemon=True)
-    worker.start()
-    while worker.is_alive():
-        worker.join(0.1)
-    if "error" in box:
-        raise box["error"]
-    return box["value"]
-
-
-def chunk_fingerprint(config: Config, num_seeds: int) -> str:
-    """What the seed-vmapped ``train_chunk`` of ``config`` is compiled from (:func:`program_fingerprint`).
-
-    The seed and ``train.total_steps`` are left out: the seeds' keys are data, and the
-    chunk does not depend on how many chunks run.
-    """
-    fields = dataclasses.asdict(config)
-    fields["seed"], fields["train"]["total_steps"] = None, None
-    return program_fingerprint("train_chunk", fields, int(num_seeds), len(jax.devices()))
-
-
-def _seeds_text(config: Config, num_seeds: int, first_seed: int = 0) -> str:
-    first = config.seed + first_seed
-    last = first + num_seeds - 1
-    return f"1 seed ({first})" if num_seeds == 1 else f"{num_seeds} seeds ({first}-{last})"
-
-
-def startup_line(config: Config, run_path: Path, num_seeds: int, *, resume: bool, cache: Path | None,
-                 cached: bool, first_seed: int = 0) -> str:
-    """The line :func:`run` prints before anything compiles: what trains where, and what the compile will be.
-
-    Args:
-      config: the run's config (extended, for a resume that extends it).
-      run_path: the run directory.
-      num_seeds: vmapped seeds.
-      resume: whether the run continues from its last checkpoint.
-      cache: JAX's persistent cache folder (None: there is none).
-      cached: whether ``train_chunk`` is expected to load from ``cache`` (:func:`program_cached`).
-      first_seed: the sweep index of the first seed (a continued sweep, see :func:`run`).
-    """
-    per_chunk = config.chunk_iters * config.env.num_envs
-    steps = f"{final_step(config):,} env steps ({config.num_chunks} chunks of {per_chunk:,})"
-    xi = f" | perturbations from step {config.schedule.xi:,}" if config.perturbs else ""
-    devices = jax.devices()
-    where = f"{'resuming' if resume else 'run directory'} {run_path}"
-    if cache is None:
-        compiling = f"a fresh compile (no persistent cache: {default_cache_dir()} cannot be created)"
-    elif cached:
-        compiling = f"loading it from the persistent cache in {cache}"
-    else:
-        compiling = f"a fresh compile, which can take minutes; cached afterwards in {cache}"
-    return (f"[{config.name}] scale {config.scale} | {_seeds_text(config, num_seeds, first_seed)} | "
-            f"{config.env.num_envs} envs | {steps}{xi} | {len(devices)} {devices[0].platform} device(s) | {where} | "
-            f"compiling train_chunk: {compiling} ...")
-
-
-def _compile(config: Config, chunk_v: Callable, state: Any, num_seeds: int, sharded: bool,
-             cache: Path | None, fingerprint: str, log: Callable[[str], None]) -> tuple[Any, float]:
-    """Compile the seed-vmapped chunk (from JAX's persistent cache when it is there); the time taken."""
-    t0 = time.perf_counter()
-    # JAX's lowering depends on what its bounded in-memory trace caches hold (an inner jit whose
-    # trace was evicted mid-way is lowered as a second function), so after other programs in this
-    # process (a notebook, the test suite, reproduce's seven configs) the same chunk could lower to
-    # another module, miss the persistent cache and compile afresh while the start-up line announced a
-    # load. Emptied, the caches make every launch lower the module a fresh process lowers.
-    jax.clear_caches()
-    with CacheWatch(cache, "jit_train_chunk") as watch:  # the program's name: jit of train.py's train_chunk
-        compiled = _in_thread(lambda: chunk_v.lower(state).compile())
-    compile_s = time.perf_counter() - t0
-    cached = watch.loaded
-    remember_program(cache, fingerprint, watch.added, loaded=watch.loaded)
-    log(f"[{config.name}] compiled train_chunk in {compile_s:.1f}s "
-        f"({'from the persistent cache' if cached else 'fresh compile, now cached'}"
-        f"{': ' + str(cache) if cache else ''}); {num_seeds} seed(s) on "
-        f"{len(jax.devices())} device(s){', sharded' if sharded else ''}")
-    return compiled, compile_s
-
-
 def _place(state: Any, sharding: Any) -> Any:
     """``state`` sharded over the seed axis, or committed to the first device: a restored state is
     committed, a fresh one would not be, and the chunk would lower (and compile) as another program."""
@@ -462,27 +361,31 @@ def run(
         log(f"resumed {run_dir.path} at chunk {start_chunk} (step {step:,})"
             + (f"; extended to {final_step(config):,} steps" if total_steps is not None else ""))
     _, chunk_v = sweep.vmap_seeds(fns.init, fns.train_chunk)
-    compiled, compile_s = _compile(config, chunk_v, state, num_seeds, sharded, cache, fingerprint, log)
+    compiled, compile_s = compile_chunk(config, chunk_v, state, num_seeds, sharded, cache, fingerprint, log)
     # A resumed run hides the events written after its checkpoint, as metrics.jsonl drops those rows.
     purge = start_chunk * config.chunk_iters * config.env.num_envs + 1 if resume else None
-    with tblog.EventLog(run_dir.tensorboard, purge_step=purge) as events:
-        state, chunk, all_rows, interrupted = _train_chunks(config, run_dir, fns, compiled, state, start_chunk,
-                                                            num_seeds, checkpointer, max_chunks, log, events,
-                                                            first_seed)
+    with contextlib.ExitStack() as stack:
+        sinks = [stack.enter_context(tblog.EventLog(run_dir.tensorboard, purge_step=purge))]
+        for factory in _ROW_SINKS.get():
+            for sink in factory(config, run_dir, purge):
+                stack.callback(sink.close)
+                sinks.append(sink)
+        state, chunk, all_rows, stopped = _train_chunks(config, run_dir, fns, compiled, state, start_chunk,
+                                                        num_seeds, checkpointer, max_chunks, log, sinks, first_seed)
     checkpointer.close()
-    return RunResult(run_dir.path, state, all_rows, compile_s, interrupted, chunk)
+    return RunResult(run_dir.path, state, all_rows, compile_s, stopped is not None, chunk, stopped_by=stopped)
 
 
 def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds, checkpointer, max_chunks, log,
-                  events, first_seed=0):
-    """The chunk loop of :func:`run`: train, log, write metrics (metrics.jsonl and TensorBoard ``events``)
-    and checkpoints; stop on Ctrl-C.
+                  sinks, first_seed=0):
+    """The chunk loop of :func:`run`: train, log, write metrics (metrics.jsonl and the row ``sinks``:
+    TensorBoard, any others) and checkpoints; stop after a chunk on Ctrl-C or SIGTERM.
 
     Returns:
-      (state, chunks done in all, this call's metric rows, interrupted).
+      (state, chunks done in all, this call's metric rows, the signal that stopped it or None).
     """
-    n_chunks, chunk, times, all_rows, interrupted = config.num_chunks, start_chunk, [], [], False
-    with _Interrupt(log) as stop:
+    n_chunks, chunk, times, all_rows = config.num_chunks, start_chunk, [], []
+    with Interrupt(log) as stop:
         while chunk < n_chunks and (max_chunks is None or chunk - start_chunk < max_chunks):
             t = time.perf_counter()
             state, metrics = compiled(state)
@@ -493,16 +396,19 @@ def _train_chunks(config, run_dir, fns, compiled, state, start_chunk, num_seeds,
             sps = config.chunk_iters * config.env.num_envs * num_seeds / times[-1]
             rows = _rows(config, fns.agents, chunk, host, times[-1], sps, num_seeds, first_seed)
             run_dir.append_metrics(rows)
-            events.write(rows)
+            for sink in sinks:
+                sink.write(rows)
             all_rows.extend(rows)
             log(_progress_line(config, chunk, n_chunks, rows, eta_seconds(times, n_chunks - chunk)))
             last = chunk == n_chunks or (max_chunks is not None and chunk - start_chunk >= max_chunks)
-            _save(config, run_dir, checkpointer, state, chunk, rows[0]["step"], num_seeds, last or stop.requested)
-            if stop.requested:
-                interrupted = True
+            asked = stop.requested is not None
+            _save(config, run_dir, checkpointer, state, chunk, rows[0]["step"], num_seeds, last or asked)
+            if asked:
+                stop.done()
                 log(f"[{config.name}] stopped at chunk {chunk}; resume with --resume --out {run_dir.path}")
                 break
-    return state, chunk, all_rows, interrupted
+    return state, chunk, all_rows, stop.requested
 
 
-__all__ = ["RESUMABLE_KEY", "RunError", "RunResult", "eta_seconds", "policy_params", "resume_changes", "run"]
+__all__ = ["RESUMABLE_KEY", "RowSinks", "RunError", "RunResult", "chunk_fingerprint", "eta_seconds", "policy_params",
+           "resume_changes", "row_sinks", "run", "startup_line"]

@@ -384,7 +384,8 @@ def risk_summary(risk: dict) -> dict[str, float]:
 __all__ = ["AGENT_NAMES", "ChunkMetrics", "Counters", "LearnMetrics", "RISK_KEYS", "RiskMetrics", "TrainFns",
            "TrainState", "init", "make_train", "risk_summary", "summarize_chunk"]
 
-if __name__ == "__main__":  # ``python -m rararl_jax.train``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import exit_with, train_main
+if __name__ == "__main__":  # ``python -m rararl_jax.train``: the CLI is rararl_jax.train_cli
+    from rararl_jax.cliutil import exit_with
+    from rararl_jax.train_cli import main
 
-    exit_with(train_main)
+    exit_with(main)

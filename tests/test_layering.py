@@ -83,12 +83,26 @@ def test_lower_layers_import_nothing_above_them():
                                     "rararl_jax.cli", "rararl_jax.reproduce"}, low
 
 
-def test_entry_points_live_in_cli():
-    for module in ("rararl_jax.train", "rararl_jax.evaluate", "rararl_jax.reproduce"):
-        tree = ast.parse(MODULES[module].read_text())
-        names = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
-        assert "main" not in names, module
+ENTRY_POINTS = ("train", "evaluate", "reproduce", "results", "risk")
+
+
+def test_each_entry_point_owns_its_main_on_its_own_top_floor():
+    """``python -m rararl_jax.X`` runs X.py's thin shim, which calls ``rararl_jax.X_cli.main``; only the
+    X_cli modules and the low-floor cliutil parse arguments, and nothing but the shims (and the
+    compatibility names of rararl_jax.cli) imports an X_cli module; cliutil stays on the low floor."""
+    clis = {f"rararl_jax.{name}_cli" for name in ENTRY_POINTS}
+    for name in ENTRY_POINTS:
+        tree = ast.parse(MODULES[f"rararl_jax.{name}"].read_text())
+        assert "main" not in {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}, name
         guards = [n for n in tree.body if _is_main_guard(n)]
-        assert len(guards) == 1 and len(guards[0].body) == 2, f"{module}: a thin __main__ shim"
+        assert len(guards) == 1 and len(guards[0].body) == 3, f"{name}: a thin __main__ shim"
+        shim = {a.module for a in guards[0].body if isinstance(a, ast.ImportFrom)}
+        assert shim == {"rararl_jax.cliutil", f"rararl_jax.{name}_cli"}, (name, shim)
     parsers = {m for m, p in MODULES.items() if "import argparse" in p.read_text()}
-    assert parsers == {"rararl_jax.cli"}, parsers
+    assert clis <= parsers and not parsers & {f"rararl_jax.{name}" for name in ENTRY_POINTS}, parsers
+    for module, deps in GRAPH.items():
+        if module not in {"rararl_jax.cli", "rararl_jax.__main__"}:
+            assert not deps & (clis | {"rararl_jax.cli"}), (module, deps & clis)
+    floor = {"rararl_jax.rundir", "rararl_jax.signals", "rararl_jax.sweep"}
+    floor |= set().union(*(_closure(m) for m in floor))
+    assert _closure("rararl_jax.cliutil") <= floor, _closure("rararl_jax.cliutil") - floor
