@@ -204,25 +204,16 @@ def strip_launcher(argv: Sequence[str]) -> list[str]:
 
 
 def train_argv(argv: Sequence[str], out: str | Path) -> list[str]:
-    """A train job's arguments: the user's, less the launcher's, with ``--out`` absolute and ``--or-resume``
-    (a requeued or resubmitted job resumes its run)."""
+    """A train job's arguments: the user's, less the launcher's and ``--out``, then ``--out`` absolute and
+    ``--or-resume`` (a requeued or resubmitted job resumes its run)."""
     args = strip_launcher(argv)
-    kept, skip = [], False
-    for arg in args:
-        if skip:
-            skip = False
-            continue
-        if arg == "--out":
-            skip = True
-            continue
-        if not arg.startswith("--out="):
-            kept.append(arg)
+    drop = {i for i, a in enumerate(args) if a == "--out"}
+    kept = [a for i, a in enumerate(args) if i not in drop and i - 1 not in drop and not a.startswith("--out=")]
     return kept + ["--out", str(Path(out).resolve()), "--or-resume"]
 
 
 def submit(options: Options, jobs_dir: Path, name: str, command: Command) -> Any:
-    ex = executor(options, jobs_dir, f"rararl-{name}")
-    return ex.submit(command)
+    return executor(options, jobs_dir, f"rararl-{name}").submit(command)
 
 
 def submit_train(argv: Sequence[str], out: str | Path, options: Options, jobs_dir: str | Path | None = None) -> Any:
@@ -324,8 +315,7 @@ class _Detached:
 
 
 def _log_of(book: JobBook, label: str) -> Path | None:
-    rec = book.jobs.get(label)
-    return Path(rec["stderr"]) if rec else None
+    return Path(book.jobs[label]["stderr"]) if label in book.jobs else None
 
 
 def _tail(path: Path | None, lines: int = LOG_TAIL) -> str:
