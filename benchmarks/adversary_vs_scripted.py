@@ -78,7 +78,7 @@ def main() -> int:
     key = jax.random.key(ev.EVAL_SEED)
     none = _row(jax.device_get(jit(lambda k: episodes(None, k))(key)))
     rand = _row(jax.device_get(jit(lambda k: episodes(ev.random_actor(), k))(key)))
-    attacked = jit(lambda params, k: episodes(ev.network_actor(config, "adversary", params, lam), k))
+    attacked = jit(lambda params, k: episodes(ev.trained_actor(config, "adversary", params, lam), k))
     print(f"\n# {config.name}: the scripted driver attacked by each snapshot's adversary (seed 0, greedy, "
           f"lambda {float(lam):.2f}), one action after every 10 of the driver's; {args.episodes} episodes of "
           f"{max_steps} steps from the evaluation seed; load avg {load_avg()}")

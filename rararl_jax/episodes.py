@@ -3,10 +3,11 @@
 :func:`run_episodes` runs a batch of episodes through the turn step of
 training (:func:`rararl_jax.rollout.turn`) with one perturbation action after
 every ``perturb_every`` protagonist actions, and sums per episode total
-progress (eq. 2), pure progress (eq. 3), catastrophe reward, whether it had a
-catastrophe step, and the appendix's cumulative temporal value differences
-TD_P / TD_A (eqs. vdiff_pro, vdiff_adv); with ``record`` it also returns every
-step (the filmstrips). :func:`start_keys` gives the fixed reset keys that make
+progress (eq:reward2), pure progress (eq:reward3), catastrophe reward, whether it had a
+catastrophe step, the appendix's cumulative temporal value differences
+TD_P / TD_A (vdiff_pro, vdiff_adv) and the risk diagnostics of both agents; with
+``record`` it also returns every step (the filmstrips, the videos, the variance analysis of
+:mod:`rararl_jax.risk`). :func:`start_keys` gives the fixed reset keys that make
 every model drive the same episodes. The test conditions built on it live in
 :mod:`rararl_jax.evaluate`, which re-exports these names.
 """
@@ -30,7 +31,15 @@ Array = jax.Array
 
 
 class EpisodeMetrics(NamedTuple):
-    """Per-episode sums [E] (float32); ``crashed`` is 1.0 for an episode with a catastrophe step."""
+    """Per-episode sums [E] (float32); ``crashed`` is 1.0 for an episode with a catastrophe step.
+
+    The risk diagnostics (:func:`rararl_jax.agent.ensemble.risk_probe`), per episode over the
+    agent's own turns: ``AGENT_risk_term`` the median of lambda Var_k of the chosen action,
+    ``AGENT_action_gap`` the median gap between the best and second-best head-mean value,
+    ``AGENT_risk_flip`` the share of its greedy choices that the risk term changes (or would
+    change, where the evaluation acts on the head mean alone); NaN for an agent without an
+    ensemble (random, scripted) or without turns. ``adversary_*`` is the perturber's.
+    """
 
     total_progress: Array
     pure_progress: Array
@@ -41,6 +50,12 @@ class EpisodeMetrics(NamedTuple):
     td_p: Array
     td_a: Array
     crashed: Array
+    protagonist_risk_term: Array
+    protagonist_action_gap: Array
+    protagonist_risk_flip: Array
+    adversary_risk_term: Array
+    adversary_action_gap: Array
+    adversary_risk_flip: Array
 
 
 class Recording(NamedTuple):
@@ -54,12 +69,15 @@ class Recording(NamedTuple):
         episode ended.
       states: the env's pipeline state before each step (leaves [T, E, ...]), with
         ``states=True`` (else None): enough to render any camera afterwards (the videos).
+      probe: the acting agent's :class:`~rararl_jax.agent.ensemble.RiskProbe` [T, E] (NaN
+        for an actor without an ensemble, and after an episode ended).
     """
 
     frames: Array
     actors: Array
     metrics: dict
     states: Any = None
+    probe: Any = None
 
 
 def _td_credit(protagonist: Actor, perturber: Actor | None):
@@ -129,18 +147,33 @@ def run_episodes(
             td_a=acc.td_a + jnp.where(prev_who == schedule.ADVERSARY, td, 0.0),
             crashed=jnp.maximum(acc.crashed, alive * (met["catastrophe"] < 0)),
         )
-        out = None
+        probe = jax.tree.map(lambda x: jnp.where(alive > 0, x, jnp.nan), step.probe)
+        out = (step.who, probe)
         if record:
             met = {name: v * alive for name, v in {**met, "done": step.state.done}.items()}
             images = jax.vmap(lambda ps: env.render(ps, view))(st.pipeline_state) if frames else None
-            out = Recording(images, jnp.full((num_episodes,), step.who), met, st.pipeline_state if states else None)
+            out = (*out, Recording(images, jnp.full((num_episodes,), step.who), met,
+                                   st.pipeline_state if states else None, probe))
         alive = alive * (1.0 - step.state.done)
         return (step.state, alive, acc, k, v_now, step.who), out
 
     carry0 = (state, jnp.ones_like(zeros), EpisodeMetrics(*([zeros] * len(EpisodeMetrics._fields))), keys[0],
               zeros, jnp.int32(schedule.PROTAGONIST))
-    (_, _, acc, _, _, _), rec = jax.lax.scan(body, carry0, jnp.arange(max_steps))
-    return (acc, rec) if record else acc
+    (_, _, acc, _, _, _), ys = jax.lax.scan(body, carry0, jnp.arange(max_steps))
+    acc = acc._replace(**_risk_fields(ys[0], ys[1]))
+    return (acc, ys[2]) if record else acc
+
+
+def _risk_fields(who: Array, probe: Any) -> dict[str, Array]:
+    """Per-episode risk diagnostics [E] of both agents from the steps' probes ([T] who, [T, E] probe)."""
+    out = {}
+    for agent, actor_id in (("protagonist", schedule.PROTAGONIST), ("adversary", schedule.ADVERSARY)):
+        mine = (who == actor_id)[:, None]
+        pick = lambda x: jnp.where(mine, x, jnp.nan)  # noqa: E731
+        out[f"{agent}_risk_term"] = jnp.nanmedian(pick(probe.term), axis=0)
+        out[f"{agent}_action_gap"] = jnp.nanmedian(pick(probe.gap), axis=0)
+        out[f"{agent}_risk_flip"] = jnp.nanmean(pick(probe.flip), axis=0)
+    return out
 
 
 @functools.lru_cache(maxsize=16)

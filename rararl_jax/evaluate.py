@@ -11,11 +11,14 @@ Conditions (each a perturber taking one action after every ``perturb_every``
   the scripted ``wall_seeker`` and ``advscripted``, an adversary trained
   against the scripted driver, as fixed attackers of every driver.
 
-The protagonist acts greedily on the head mean, with its risk term
-(Q - lambda Var) where it was trained with one; a learned adversary acts
-greedily on its head mean with Q + lambda Var. Each seed's lambda is the one
-it was trained with (the run directory's saved hparams), so a lambda sweep is
-scored seed by seed. The scripted limit driver (``REFERENCE_DRIVER``) can take
+The protagonist and a learned adversary act greedily on their head mean alone:
+the paper's test-time reading (Sec. IV-B, "at test time, the mean value Q~(s,a) is
+used for selecting actions"), ``eval.risk_term_at_test: false``. With ``true`` they act
+on Q~ - lambda Var (eq:computeq1) and Q~ + lambda Var (eq:computeq2), as in training;
+the evaluation cache keys on the reading. Either way every row carries the risk
+diagnostics of both agents (``AGENT_risk_term``, ``AGENT_action_gap``, ``AGENT_risk_flip``:
+:class:`~rararl_jax.episodes.EpisodeMetrics`). Each seed's lambda is the one it was trained
+with (the run directory's saved hparams), so a lambda sweep is scored seed by seed. The scripted limit driver (``REFERENCE_DRIVER``) can take
 the protagonist's place as a fixed victim (:meth:`Evaluator.evaluate_fixed`).
 
 **Fixed episodes.** Every model is evaluated on the same episodes: the reset
@@ -27,8 +30,8 @@ differ only by how they drive, and per-seed comparisons can be paired.
 Episodes run vmapped (seeds x episodes), through the same turn step as
 training (:func:`rararl_jax.rollout.turn`), in one compiled program per
 (env, protagonist network, perturber, sizes), shared by every config and
-snapshot with those shapes. Per episode: total progress (eq. 2), pure progress
-(eq. 3), catastrophe reward, whether it had a catastrophe step (``crashed``),
+snapshot with those shapes. Per episode: total progress (eq:reward2), pure progress
+(eq:reward3), catastrophe reward, whether it had a catastrophe step (``crashed``),
 plus the appendix's cumulative temporal value differences TD_P / TD_A when both
 agents have value functions. :func:`evaluate_run` can keep each snapshot's
 rows in a cache folder, so a killed evaluation resumes where it stopped.
@@ -55,7 +58,9 @@ from rararl_jax.config import Config, ConfigError
 from rararl_jax.env import make_env, scripted
 from rararl_jax.episodes import EVAL_SEED, EpisodeMetrics, Recording, run_episodes, start_keys  # re-exported
 from rararl_jax.rollout import Actor, random_actor, scripted_actor  # re-exported: the evaluator's actors
-from rararl_jax.rundir import RunDir, RunError
+from rararl_jax.rundir import RunDir, RunError  # noqa: F401  (RunError: re-exported)
+from rararl_jax.trained import TrainedAgent, averaged_note, final_adversary, run_hparams  # re-exported
+from rararl_jax.trained import seed_slice as _seed_slice
 
 # Scripted adversaries usable wherever a trained one is (``--adversary NAME``).
 SCRIPTED_ADVERSARIES = {"wall_seeker": scripted.wall_seeker}
@@ -66,28 +71,20 @@ REFERENCE_DRIVER = "scripted_driver"  # the fixed victim of every attacker
 Array = jax.Array
 
 
-class TrainedAgent(NamedTuple):
-    """One seed of a trained agent: its run's config, its parameters and the lambda it trained with.
-
-    ``source`` names where it came from (run directory, snapshot step, seed), for
-    tables and for the evaluation cache.
-    """
-
-    config: Config
-    params: Any
-    risk_lambda: Any
-    source: str = ""
-
-
-def network_actor(config: Config, agent: str, params: Any, risk_lambda: Any = None) -> Actor:
+def trained_actor(config: Config, agent: str, params: Any, risk_lambda: Any = None,
+                  risk_term: bool | None = None) -> Actor:
     """Greedy head-mean policy of a trained agent (``agent`` = "protagonist" | "adversary").
 
-    The protagonist uses Q - lambda Var (eq. 1), the adversary Q + lambda Var
-    (eq. 2); ``risk_lambda`` defaults to the config's. V*(s) = max_a of the head mean.
+    ``risk_term`` (default the config's ``eval.risk_term_at_test``): act on the head mean
+    with the risk term, Q~ - lambda Var for the protagonist (eq:computeq1) and Q~ + lambda Var
+    for the adversary (eq:computeq2), or on Q~ alone. ``risk_lambda`` defaults to the
+    config's. V*(s) = max_a of the head mean.
     """
     spec = build.learner_spec(config, schedule.ACTOR_NAMES.index(agent))
     lam = spec.config.risk_lambda if risk_lambda is None else risk_lambda
-    return rollout.ensemble_actor(spec.network.apply, params, jnp.asarray(lam, jnp.float32), spec.risk_sign)
+    term = config.eval.risk_term_at_test if risk_term is None else bool(risk_term)
+    return rollout.ensemble_actor(spec.network.apply, params, jnp.asarray(lam, jnp.float32), spec.risk_sign,
+                                  risk_term=term)
 
 
 def is_scripted(adversary: Any) -> bool:
@@ -106,7 +103,7 @@ def adversary_actor(adversary: Any, env: Any, params: Any = None) -> Actor:
     """
     if is_scripted(adversary):
         return scripted_actor(SCRIPTED_ADVERSARIES[adversary], env)
-    return network_actor(adversary.config, "adversary", adversary.params if params is None else params,
+    return trained_actor(adversary.config, "adversary", adversary.params if params is None else params,
                          adversary.risk_lambda)
 
 
@@ -146,21 +143,26 @@ class Side(NamedTuple):
       name: ``"network"`` (an ensemble DQN), ``"random"``, or a key of ``SCRIPTED_POLICIES``.
       network: the flax network (``"network"`` only).
       risk_sign: ``ensemble.RISK_AVERSE`` or ``RISK_SEEKING`` (``"network"`` only).
+      risk_term: act on the head mean with the risk term (``eval.risk_term_at_test``), or on it alone.
     """
 
     name: str
     network: Any = None
     risk_sign: float = 0.0
+    risk_term: bool = False
 
     @classmethod
-    def learner(cls, config: Config, agent: str) -> Side:
-        """The trained ``agent`` ("protagonist" | "adversary") of ``config``."""
+    def learner(cls, config: Config, agent: str, risk_term: bool | None = None) -> Side:
+        """The trained ``agent`` ("protagonist" | "adversary") of ``config``, acting by ``risk_term``
+        (default ``config.eval.risk_term_at_test``)."""
         spec = build.learner_spec(config, schedule.ACTOR_NAMES.index(agent))
-        return cls("network", spec.network, spec.risk_sign)
+        term = config.eval.risk_term_at_test if risk_term is None else bool(risk_term)
+        return cls("network", spec.network, spec.risk_sign, term)
 
     def actor(self, env: Any, params: Any, risk_lambda: Any) -> Actor:
         if self.name == "network":
-            return rollout.ensemble_actor(self.network.apply, params, risk_lambda, self.risk_sign)
+            return rollout.ensemble_actor(self.network.apply, params, risk_lambda, self.risk_sign,
+                                          risk_term=self.risk_term)
         if self.name == "random":
             return random_actor()
         return scripted_actor(SCRIPTED_POLICIES[self.name], env)
@@ -194,18 +196,22 @@ def evaluate_actors(env: Any, protagonist: Actor, perturber: Actor | None, *, nu
 
 
 def summarize(metrics: EpisodeMetrics) -> dict[str, float]:
-    """Mean and std over episodes of every per-episode metric (``crashed``'s mean: the share of episodes)."""
+    """Mean and std over episodes of every per-episode metric (``crashed``'s mean: the share of episodes).
+
+    A metric that is NaN in every episode (the risk diagnostics of an agent without an ensemble, or of
+    a perturber that is not there) is left out; one that is NaN in some episodes (an agent without
+    turns in them) is the mean over the others.
+    """
     out: dict[str, float] = {}
     for name, value in metrics._asdict().items():
         v = np.asarray(value, np.float64).reshape(-1)
+        v = v[~np.isnan(v)]
+        if v.size == 0:
+            continue
         out[name] = float(v.mean())
         out[f"{name}_std"] = float(v.std())
     out["episodes"] = int(np.asarray(metrics.length).size)
     return out
-
-
-def _seed_slice(tree: Any, i: int) -> Any:
-    return jax.tree.map(lambda x: jnp.asarray(x)[i], tree)
 
 
 def _per_seed(metrics: EpisodeMetrics) -> list[dict[str, float]]:
@@ -237,6 +243,8 @@ class Evaluator:
         (default: the config's ``eval.perturb_every``, the paper's 10).
       td_conditions: the conditions whose TD_P / TD_A are summed (they cost a
         second network pass per step; the others report 0).
+      risk_term_at_test: how the protagonist and a learned adversary act (default the
+        config's ``eval.risk_term_at_test``): with the risk term, or on the head mean alone.
 
     Attributes:
       attackers: ``{condition: perturber}`` in order: ``none`` (None), ``random``, then the others.
@@ -246,8 +254,9 @@ class Evaluator:
     def __init__(self, config: Config, adversary: TrainedAgent | str | None = None, *,
                  attackers: Mapping[str, Any] | None = None, episodes: int | None = None,
                  max_steps: int | None = None, perturb_every: int | None = None,
-                 td_conditions: Sequence[str] = ("adversarial",)):
+                 td_conditions: Sequence[str] = ("adversarial",), risk_term_at_test: bool | None = None):
         self.config = config
+        self.risk_term = config.eval.risk_term_at_test if risk_term_at_test is None else bool(risk_term_at_test)
         self.td_conditions = tuple(td_conditions)
         self.episodes = episodes or config.eval.episodes
         self.max_steps = max_steps or config.eval.max_steps
@@ -273,7 +282,7 @@ class Evaluator:
         return {"episodes": self.episodes, "max_steps": self.max_steps, "perturb_every": self.perturb_every,
                 "seed": EVAL_SEED, "env": [self.config.env.track, self.config.env.obs_type],
                 "conditions": {c: describe(a) for c, a in self.attackers.items()},
-                "td_conditions": list(self.td_conditions)}
+                "td_conditions": list(self.td_conditions), "risk_term_at_test": self.risk_term}
 
     def perturber(self, condition: str) -> tuple[Side | None, Any, Any]:
         """``(side, params, lambda)`` of ``condition``'s perturber (all None for ``none``)."""
@@ -282,7 +291,8 @@ class Evaluator:
             return None, None, None
         if is_scripted(attacker):
             return Side(attacker), None, None
-        return Side.learner(attacker.config, "adversary"), attacker.params, np.float32(attacker.risk_lambda)
+        return (Side.learner(attacker.config, "adversary", self.risk_term), attacker.params,
+                np.float32(attacker.risk_lambda))
 
     def _run(self, protagonist: Side, condition: str, prot_params: Any, prot_lambda: Any) -> list[dict]:
         pert, adv_params, adv_lambda = self.perturber(condition)
@@ -300,49 +310,11 @@ class Evaluator:
         num_seeds = jax.tree.leaves(protagonist_params)[0].shape[0]
         lam = np.full((num_seeds,), self.config.protagonist.risk_lambda, np.float32) if risk_lambda is None \
             else np.asarray(risk_lambda, np.float32)
-        return self._run(Side.learner(self.config, "protagonist"), condition, protagonist_params, lam)
+        return self._run(Side.learner(self.config, "protagonist", self.risk_term), condition, protagonist_params, lam)
 
     def evaluate_fixed(self, policy: str, condition: str) -> dict[str, float]:
         """Evaluate the scripted ``policy`` (a key of ``SCRIPTED_POLICIES``, e.g. the limit driver) as the victim."""
         return self._run(Side(policy), condition, None, np.zeros((1,), np.float32))[0]
-
-
-def run_hparams(run: RunDir, config: Config | None = None) -> dict[str, build.AgentHParams]:
-    """The hparams each seed of ``run`` trained with, leaves [S] (the saved ones; the config's if none)."""
-    config = run.config() if config is None else config
-    return run.hparams(build.default_hparams(config), len(run.seeds(config)))
-
-
-def final_adversary(run_dir: str | Path, seed_index: int = 0) -> TrainedAgent:
-    """The trained adversary of a run's last snapshot (one seed), with the lambda that seed trained with.
-
-    Raises:
-      RunError: the run's config has no learned adversary.
-      FileNotFoundError: ``run_dir`` is not a run directory, or has no snapshots.
-    """
-    run = RunDir(run_dir)
-    config = run.config()
-    if not config.learns_adversary:
-        raise RunError(f"{run_dir} is a {config.name} run, which has no learned adversary "
-                       f"(give a run of a config with schedule.perturbation: adversary, or one of: "
-                       f"{', '.join(SCRIPTED_ADVERSARIES)})")
-    snaps = run.snapshot_list()
-    step = snaps[-1][0] if snaps else None  # None: load_evaluated raises FileNotFoundError
-    params = run.load_evaluated(step, config=config)["adversary"]
-    lam = run_hparams(run, config)["adversary"].risk_lambda[seed_index]
-    seed = run.seeds(config)[seed_index]
-    return TrainedAgent(config, _seed_slice(params, seed_index), np.float32(lam),
-                        source=f"{config.name} adversary, snapshot {step}"
-                               f"{averaged_note(run, step, config.eval.average_snapshots)}, "
-                               f"seed {seed} ({Path(run_dir).resolve()})")
-
-
-def averaged_note(run: RunDir, step: int | None, average: int) -> str:
-    """``", weights averaged over snapshots A-B (N)"`` where ``eval.average_snapshots`` averages more than one; else ``""``."""
-    if step is None or average <= 1:
-        return ""
-    steps = run.averaged_steps(step, average)
-    return "" if len(steps) == 1 else f", weights averaged over snapshots {steps[0]}-{steps[-1]} ({len(steps)})"
 
 
 def _cached(path: Path | None, spec: Mapping[str, Any], compute: Callable[[], list[dict]]) -> list[dict]:
@@ -366,8 +338,12 @@ def _cached(path: Path | None, spec: Mapping[str, Any], compute: Callable[[], li
 def evaluate_run(run_dir: str | Path, adversary: Any = None, *, attackers: Mapping[str, Any] | None = None,
                  all_snapshots: bool = True, perturb_every: int | None = None, episodes: int | None = None,
                  max_steps: int | None = None, td_conditions: Sequence[str] = ("adversarial",),
-                 cache: str | Path | None = None, log: Callable[[str], None] = print) -> list[dict]:
+                 cache: str | Path | None = None, log: Callable[[str], None] = print,
+                 risk_term_at_test: bool | None = None, last: int | None = None) -> list[dict]:
     """Curve rows (see :mod:`rararl_jax.report`) for every snapshot, seed and condition.
+
+    ``risk_term_at_test``: the test-time reading (default the run's ``eval.risk_term_at_test``);
+    ``last``: evaluate only the last ``last`` snapshots (default all; ``all_snapshots=False``: the last).
 
     Each seed's protagonist acts with the lambda it was trained with (hparams.json).
     ``adversary``, ``attackers``, ``episodes``, ``max_steps``, ``perturb_every``,
@@ -382,13 +358,14 @@ def evaluate_run(run_dir: str | Path, adversary: Any = None, *, attackers: Mappi
         raise FileNotFoundError(f"{run_dir} has no policy snapshots (snapshots/)")
     lam = run_hparams(run, config)["protagonist"].risk_lambda
     evaluator = Evaluator(config, adversary, attackers=attackers, episodes=episodes, max_steps=max_steps,
-                          perturb_every=perturb_every, td_conditions=td_conditions)
+                          perturb_every=perturb_every, td_conditions=td_conditions,
+                          risk_term_at_test=risk_term_at_test)
     spec = {**evaluator.spec(), "run": config.name, "seeds": seeds}
     average = config.eval.average_snapshots
     if average > 1:  # (absent where 1, so that caches written before the option stay valid)
         spec["average_snapshots"] = average
     rows = []
-    for step, _ in (snaps if all_snapshots else snaps[-1:]):
+    for step, _ in (snaps[-last:] if last else snaps if all_snapshots else snaps[-1:]):
         def compute(step=step):
             params = run.load_evaluated(step, config)["protagonist"]
             out = [{"config": config.name, "seed": seed, "step": step, "condition": condition, **summary}
@@ -446,11 +423,12 @@ __all__ = [
     "Actor", "EVAL_SEED", "EpisodeMetrics", "Evaluator", "REFERENCE_DRIVER", "Recording",
     "SCRIPTED_ADVERSARIES", "SCRIPTED_POLICIES", "Side", "TrainedAgent", "adversary_actor", "describe",
     "describe_adversary", "evaluate_actors", "evaluate_reference", "evaluate_run", "evaluation_env",
-    "final_adversary", "format_table", "is_scripted", "load_adversary", "network_actor", "random_actor",
-    "run_episodes", "run_hparams", "scripted_actor", "start_keys", "summarize",
+    "final_adversary", "format_table", "is_scripted", "load_adversary", "random_actor",
+    "run_episodes", "run_hparams", "scripted_actor", "start_keys", "summarize", "trained_actor",
 ]
 
-if __name__ == "__main__":  # ``python -m rararl_jax.evaluate``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import exit_with, evaluate_main
+if __name__ == "__main__":  # ``python -m rararl_jax.evaluate``: the CLI is rararl_jax.evaluate_cli
+    from rararl_jax.cliutil import exit_with
+    from rararl_jax.evaluate_cli import main
 
-    exit_with(evaluate_main)
+    exit_with(main)

@@ -186,7 +186,7 @@ def paper_filmstrip(protagonist_run: str | Path, adversary: Any, path: str | Pat
     every = perturb_every or config.eval.perturb_every
     env = ev.evaluation_env(config)
     starts = ev.start_keys(env, episodes)
-    prot = ev.network_actor(config, "protagonist", params, lam)
+    prot = ev.trained_actor(config, "protagonist", params, lam)
     recs = {}
     for name, pert in (("adversary", ev.adversary_actor(adversary, env)), ("random", ev.random_actor())):
         # One more step than the window, so that the frame after a crash at step steps-1 exists.

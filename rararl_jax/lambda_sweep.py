@@ -96,6 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides for every run")
     ap.add_argument("--train-only", action="store_true", help="stop after training")
     ap.add_argument("--page", default=None, help="where to write the markdown page (default OUT/risk_lambda.md)")
+    ap.add_argument("--figure", default=None, help="where to write the figure (default beside the page)")
     args = ap.parse_args(argv)
     if args.seeds < 1:
         print(f"error: --seeds must be >= 1; got {args.seeds}", file=sys.stderr)
@@ -110,14 +111,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     points = plan(args.rand_lambdas, args.adv_lambdas)
     try:
+        from rararl_jax.config import load_config
+
+        config = load_config(points[0][0], args.scale, args.set)
         spent = train_sweep(out, scale=args.scale, seeds=args.seeds, points=points, overrides=args.set)
         for name, seconds in spent.items():
             print(f"trained {name} in {seconds:.0f} s")
         if args.train_only:
             return 0
-        from rararl_jax import lambda_report
+        import datetime as dt
 
-        page = lambda_report.evaluate_and_write(out, points, page=args.page)
+        from rararl_jax import lambda_report
+        from rararl_jax.provenance import commit, machine
+
+        meta = {"date": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "machine": machine(),
+                "commit": commit(), "command": "python -m rararl_jax.lambda_sweep " + " ".join(argv or sys.argv[1:]),
+                "scale": args.scale, "total_steps": config.train.total_steps, "xi": config.schedule.xi}
+        page = lambda_report.evaluate_and_write(out, points, page=args.page, figure=args.figure, meta=meta)
         print(f"wrote {page}")
     except KeyboardInterrupt:
         print(f"interrupted; run the same command again to continue ({out})", file=sys.stderr)

@@ -55,23 +55,18 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
-import os
-import platform
 import re
 import shutil
-import subprocess
-import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-import jax
-
 from rararl_jax import build
 from rararl_jax import evaluate as ev
-from rararl_jax import figures, filmstrip, names, paper_table, power, report, results, risk
+from rararl_jax import figures, filmstrip, names, paper_table, power, readings, report, results, risk_report
 from rararl_jax._xla import enable_compilation_cache
 from rararl_jax.claims import summarize_claims
 from rararl_jax.config import ConfigError, load_config
+from rararl_jax.provenance import WallClock, commit, machine, moved as _moved
 from rararl_jax.rundir import RunDir, RunError
 from rararl_jax.runner import run
 
@@ -80,39 +75,6 @@ ADV_CONFIGS = ("bsdqnadv", "bsdqnadvriskaverse")  # their TD credit is plotted
 REFERENCE_ATTACKER = "advscripted"  # the reference run: scripted protagonist, learned adversary
 STAND_IN = "bsdqnadv"  # whose adversary stands in for advscripted's until that config exists
 _EXTRA = re.compile(r"^(?P<name>[^+]+)\+seeds?(?P<first>\d+)(?:-(?P<last>\d+))?$")  # NAME+seeds5-7, NAME+seed5
-
-
-class WallClock:
-    """Seconds spent on one output folder per phase, summed over invocations (kept in a JSON file).
-
-    ``phase(name)`` starts a phase (ending the previous one); ``tick()`` writes
-    the running sums, so a kill loses at most the time since the last tick.
-    """
-
-    def __init__(self, path: Path):
-        self.path = path
-        self.spent: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
-        self._phase: str | None = None
-        self._since = self._base = 0.0
-
-    def phase(self, name: str) -> None:
-        self.tick()
-        self._phase, self._since, self._base = name, time.perf_counter(), self.spent.get(name, 0.0)
-
-    def tick(self) -> None:
-        if self._phase is None:
-            return
-        self.spent[self._phase] = self._base + time.perf_counter() - self._since
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        tmp.write_text(json.dumps(self.spent, indent=1))
-        os.replace(tmp, self.path)
-
-    def total(self) -> float:
-        self.tick()
-        return sum(self.spent.values())
-
-    def training(self) -> dict[str, float]:
-        return {k.split("/", 1)[1]: v for k, v in self.spent.items() if k.startswith("train/")}
 
 
 def reference_available(scale: str, overrides: Sequence[str] = ()) -> bool:
@@ -353,36 +315,16 @@ def write_report(out: Path, rows: list[dict], *, xi: int, runs: Path, adversary:
                                   note=f"Scale `{meta['scale']}`, {meta['seeds']} seeds; adversary: "
                                        f"{ev.describe_adversary(adversary, ADV_SOURCE)}.")}
     if perturb_every is None:  # the main pass: the paper's mechanism, tested on the same final snapshots
-        pages["Does the ensemble's variance see the risk?"] = risk.write_risk_report(out, runs, runs_of=seed_runs)
+        pages["Does the ensemble's variance see the risk?"] = risk_report.write_risk_report(out, runs, runs_of=seed_runs)
+        risk_runs = {n: [r.path for r in seed_runs(runs, n)] for n in readings.RISK_CONFIGS if seed_runs(runs, n)}
+        both = readings.evaluate_readings(risk_runs, adversary, attackers={"wall_seeker": "wall_seeker"},
+                                          cache=out / "eval" / "readings")
+        pages["The risk configs under both test-time readings"] = readings.write_readings(out, both)
     film = {k: strip[k] for k in ("episode", "share", "crash_step", "rule", "caption")}
     (out / "meta.json").write_text(json.dumps({**meta, "filmstrip": film}, indent=2))
     results.write_results_json(out, powered=powered, claims=claims, meta=meta, descriptions=descriptions)
     return Path(results.write_index(out, table=report.table1(rows), claims=claims, figures=figs, meta=meta,
                                     powered=powered, descriptions=descriptions, pages=pages))
-
-
-def commit() -> str:
-    """The package checkout's git commit (12 hex digits, ``+dirty`` with uncommitted changes), or "unknown"."""
-    here = Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(["git", "-C", str(here), "rev-parse", "--short=12", "HEAD"], check=True,
-                              capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-                               check=True, capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
-
-
-def _moved(started_at: str) -> list[str]:
-    """A note when the checkout changed while the reproduction ran (``commit`` is the one it started from)."""
-    now = commit()
-    return [] if now == started_at else [f"the checkout moved to {now} while this reproduction ran"]
-
-
-def machine() -> str:
-    return (f"{platform.machine()}, {os.cpu_count()} CPU cores, JAX {jax.__version__} "
-            f"on {jax.devices()[0].platform}")
 
 
 def reproduce(scale: str, seeds: int, out: str | Path, *, overrides: Sequence[str] = (),

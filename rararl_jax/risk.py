@@ -9,7 +9,7 @@ and ``bsdqnadvriskaverse`` against their own protagonists (seed s against
 seed s, condition ``own adversary``):
 
 * **score**: the acting agent's head variance of the action it chose,
-  ``Var_k Q(s_t, a_t)`` (1/k, eq. 5), at its own turns;
+  ``Var_k Q(s_t, a_t)`` (1/k, eq:valuevar), at its own turns;
 * **label** at horizon h: a catastrophe (a step whose catastrophe reward is
   < 0) among steps ``t, t+1, ..., t+h-1`` (step t's catastrophe is the outcome
   of the action at t). Left out: the :data:`AFTERMATH` = 10 steps after each
@@ -24,13 +24,15 @@ seed s, condition ``own adversary``):
   steps, undefined for a seed without both classes. Then the mean over seeds
   with the 95% bootstrap interval over seeds (:func:`rararl_jax.stats.bootstrap_interval`).
 
-The episodes are run by this module's own program (:func:`record_episodes`),
-the evaluation's loop (:func:`rararl_jax.episodes.run_episodes`: the same reset
-keys, key splits and turn step with the evaluation's greedy head-mean actors,
-:meth:`rararl_jax.evaluate.Side.actor`) that also records the acting agent's
-variance; its episodes are those of ``evaluate`` (tests/test_risk.py).
-:func:`write_risk_report` writes ``risk.md``, ``risk.json``, ``risk_episode.png``
-and ``risk_auc.png``. CLI: ``python -m rararl_jax.risk RESULTS_DIR [--runs RUNS_DIR] [--episodes N]``.
+The episodes are the evaluation's own loop, :func:`rararl_jax.episodes.run_episodes` with
+every step recorded (:func:`record_episodes`: the same reset keys, key splits, turn step and
+actors as ``evaluate``, :meth:`rararl_jax.evaluate.Side.actor`, which act on the head mean alone
+unless ``eval.risk_term_at_test``), and the acting agent's risk probe (its variance and the risk
+diagnostics, :func:`rararl_jax.agent.ensemble.risk_probe`). :meth:`Trace.diagnostics` gives, per
+seed, the median risk term, the median action gap and the share of greedy choices the term
+changes, for every config, agent and condition (:attr:`RiskAnalysis.diagnostics`).
+:func:`rararl_jax.risk_report.write_risk_report` writes ``risk.md``, ``risk.json`` and the
+figures. CLI: ``python -m rararl_jax.risk RESULTS_DIR [--runs RUNS_DIR] [--episodes N]``.
 """
 
 from __future__ import annotations
@@ -45,10 +47,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rararl_jax import episodes as episodes_lib
 from rararl_jax import evaluate as ev
-from rararl_jax import names, rollout, schedule, stats
+from rararl_jax import names, schedule, stats
 from rararl_jax._xla import jit
-from rararl_jax.agent import ensemble
 from rararl_jax.rundir import RunDir
 
 CONFIGS = names.CONFIG_ORDER
@@ -77,6 +79,8 @@ class Trace(NamedTuple):
       offset: float32 [S, T, E], the car's distance from the centre line over the
         wall's (``|p| / wall_offset``) in the state step t acts on: the trivial
         predictor the variance is compared with (None when not recorded).
+      term, gap, flip: float32 [S, T, E], the acting agent's risk diagnostics
+        (:class:`~rararl_jax.agent.ensemble.RiskProbe`; NaN where ``var`` is), or None.
     """
 
     who: np.ndarray
@@ -84,6 +88,21 @@ class Trace(NamedTuple):
     catastrophe: np.ndarray
     alive: np.ndarray
     offset: np.ndarray | None = None
+    term: np.ndarray | None = None
+    gap: np.ndarray | None = None
+    flip: np.ndarray | None = None
+
+    def diagnostics(self, agent_id: int) -> dict[str, list[float]]:
+        """Per seed, over ``agent_id``'s turns of every episode: the median risk term, the median
+        action gap and the share of greedy choices the term changes (NaN without an ensemble)."""
+        out: dict[str, list[float]] = {"risk_term": [], "action_gap": [], "risk_flip": []}
+        for s in range(self.var.shape[0]):
+            mask = self.alive[s] & (self.who[s] == agent_id)[:, None] & np.isfinite(self.term[s])
+            has = bool(mask.any())
+            out["risk_term"].append(float(np.median(self.term[s][mask])) if has else math.nan)
+            out["action_gap"].append(float(np.median(self.gap[s][mask])) if has else math.nan)
+            out["risk_flip"].append(float(np.mean(self.flip[s][mask])) if has else math.nan)
+        return out
 
     @property
     def length(self) -> np.ndarray:
@@ -200,43 +219,23 @@ def summarize(config: str, agent: str, condition: str, horizon: int, seeds: Sequ
 @functools.lru_cache(maxsize=32)
 def _program(env: Any, protagonist: ev.Side, perturber: ev.Side | None, episodes: int, max_steps: int,
              perturb_every: int, adv_per_seed: bool) -> Callable:
-    """``fn(prot_params [S], prot_lambda [S], adv_params, adv_lambda, starts, key) -> Trace leaves``, jitted.
+    """``fn(prot_params [S], prot_lambda [S], adv_params, adv_lambda, starts, key) -> Recording [S]``, jitted.
 
-    The loop of :func:`rararl_jax.episodes.run_episodes` (same resets, key splits and
-    turn step), recording the acting agent's variance of its chosen action. The
-    perturber's params and lambda carry the seed axis when ``adv_per_seed``.
+    The evaluation's own loop, :func:`rararl_jax.episodes.run_episodes` (the same resets, key
+    splits, turn step and actors as ``evaluate``), recording every step without frames, with the
+    env states (the car's offset) and the acting agent's risk probe. The perturber's params and
+    lambda carry the seed axis when ``adv_per_seed``.
     """
-    learned_perturber = perturber is not None and perturber.name == "network"
-
-    def chosen_var(network, params, obs, actions):
-        var = ensemble.head_variance(network.apply(params, obs))  # [E, A]
-        return jnp.take_along_axis(var, actions[:, None], axis=1)[:, 0]
 
     def one(prot_params, prot_lambda, adv_params, adv_lambda, starts, key):
-        prot = protagonist.actor(env, prot_params, prot_lambda)
         pert = None if perturber is None else perturber.actor(env, adv_params, adv_lambda)
-        keys = jax.random.split(key, episodes + 1)  # as run_episodes: keys[0] drives the actors
-        state = jax.vmap(env.reset)(starts)
-        turns = schedule.Turns(0, perturb_every, 1, None if perturber is None else schedule.ADVERSARY)
-
-        def body(carry, t):
-            st, alive, k = carry
-            k, k_p, k_a = jax.random.split(k, 3)
-            step = rollout.turn(env, turns, t, st, prot, pert, (k_p, k_a))
-            own = lambda: chosen_var(protagonist.network, prot_params, st.obs, step.actions)  # noqa: E731
-            if learned_perturber:
-                other = lambda: chosen_var(perturber.network, adv_params, st.obs, step.actions)  # noqa: E731
-            else:
-                other = lambda: jnp.full((episodes,), jnp.nan, jnp.float32)  # noqa: E731
-            var = jax.lax.cond(step.who == schedule.PROTAGONIST, own, other)
-            cat = (step.state.metrics["catastrophe"] < 0) & (alive > 0)
-            off = jnp.abs(st.pipeline_state.offset) / env.track.wall_offset
-            out = (step.who, var.astype(jnp.float32), cat, alive > 0, off.astype(jnp.float32))
-            return (step.state, alive * (1.0 - step.state.done), k), out
-
-        carry0 = (state, jnp.ones((episodes,), jnp.float32), keys[0])
-        _, out = jax.lax.scan(body, carry0, jnp.arange(max_steps))
-        return out
+        _, rec = episodes_lib.run_episodes(env, protagonist.actor(env, prot_params, prot_lambda), pert, key,
+                                           num_episodes=episodes, max_steps=max_steps, perturb_every=perturb_every,
+                                           starts=starts, td_credit=False, record=True, frames=False, states=True)
+        alive = 1.0 - (jnp.cumsum(rec.metrics["done"], axis=0) - rec.metrics["done"] > 0)
+        off = jnp.abs(rec.states.offset) / env.track.wall_offset
+        return (rec.actors[:, 0], rec.probe.var, rec.metrics["catastrophe"] < 0, alive > 0, off.astype(jnp.float32),
+                rec.probe.term, rec.probe.gap, rec.probe.flip)
 
     axis = 0 if adv_per_seed else None
     return jit(jax.vmap(one, in_axes=(0, 0, axis, axis, None, None)))
@@ -244,7 +243,8 @@ def _program(env: Any, protagonist: ev.Side, perturber: ev.Side | None, episodes
 
 def record_episodes(config: Any, prot_params: Any, prot_lambda: Any, adversary: Any = None, *,
                     episodes: int | None = None, max_steps: int | None = None,
-                    perturb_every: int | None = None, adv_per_seed: bool = False) -> Trace:
+                    perturb_every: int | None = None, adv_per_seed: bool = False,
+                    risk_term_at_test: bool | None = None) -> Trace:
     """Run a config's protagonists (stacked params [S]) on the fixed evaluation episodes, recording variances.
 
     Args:
@@ -253,24 +253,26 @@ def record_episodes(config: Any, prot_params: Any, prot_lambda: Any, adversary: 
       adversary: None (condition ``none``), ``"random"``, or a
         :class:`~rararl_jax.evaluate.TrainedAgent` adversary (its params [S] with ``adv_per_seed``).
       episodes, max_steps, perturb_every: default the config's ``eval`` section, as ``evaluate``.
+      risk_term_at_test: the test-time reading (default the config's ``eval.risk_term_at_test``).
     """
     episodes = episodes or config.eval.episodes
     max_steps = max_steps or config.eval.max_steps
     perturb_every = perturb_every or config.eval.perturb_every
+    term = config.eval.risk_term_at_test if risk_term_at_test is None else bool(risk_term_at_test)
     env = ev.evaluation_env(config, max_steps)
     if adversary is None:
         pert, adv_params, adv_lambda = None, None, None
     elif adversary == "random":
         pert, adv_params, adv_lambda = ev.Side("random"), None, None
     else:
-        pert = ev.Side.learner(adversary.config, "adversary")
+        pert = ev.Side.learner(adversary.config, "adversary", term)
         adv_params, adv_lambda = adversary.params, np.asarray(adversary.risk_lambda, np.float32)
-    fn = _program(env, ev.Side.learner(config, "protagonist"), pert, episodes, max_steps, perturb_every,
+    fn = _program(env, ev.Side.learner(config, "protagonist", term), pert, episodes, max_steps, perturb_every,
                   adv_per_seed)
-    who, var, cat, alive, off = jax.device_get(fn(prot_params, np.asarray(prot_lambda, np.float32), adv_params,
-                                                  adv_lambda, ev.start_keys(env, episodes),
-                                                  jax.random.key(ev.EVAL_SEED)))
-    return Trace(np.asarray(who), np.asarray(var), np.asarray(cat, bool), np.asarray(alive, bool), np.asarray(off))
+    out = jax.device_get(fn(prot_params, np.asarray(prot_lambda, np.float32), adv_params, adv_lambda,
+                            ev.start_keys(env, episodes), jax.random.key(ev.EVAL_SEED)))
+    who, var, cat, alive, off, term_, gap, flip = (np.asarray(x) for x in out)
+    return Trace(who, var, cat & alive, alive, off, term_, gap, flip)
 
 
 # --- every config -------------------------------------------------------------------------------
@@ -283,6 +285,7 @@ class RiskAnalysis(NamedTuple):
     settings: dict
     notes: list
     baselines: list = []  # AUCResults of the trivial predictor (agent BASELINE_AGENT), protagonist turns
+    diagnostics: list = []  # {config, agent, condition, seeds, risk_term, action_gap, risk_flip} (per seed)
 
 
 def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int | None = None,
@@ -305,7 +308,7 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
         adversary = ev.final_adversary(runs_dir / ADV_SOURCE)
     else:
         notes.append(f"no `{ADV_SOURCE}` run in {runs_dir}: no `adversarial` condition")
-    results, baselines, traces, seeds_of, settings = [], [], {}, {}, {}
+    results, baselines, traces, seeds_of, settings, diag = [], [], {}, {}, {}, {}
     for name in configs:
         runs = [r for r in runs_of(runs_dir, name) if r.is_run() and r.snapshot_list()]
         if not runs:
@@ -321,12 +324,16 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
             prot_params, prot_lam = snap["protagonist"], hp["protagonist"].risk_lambda
             settings = settings or {"episodes": episodes or config.eval.episodes,
                                     "max_steps": max_steps or config.eval.max_steps,
-                                    "perturb_every": config.eval.perturb_every, "seed": ev.EVAL_SEED}
+                                    "perturb_every": config.eval.perturb_every, "seed": ev.EVAL_SEED,
+                                    "risk_term_at_test": config.eval.risk_term_at_test}
             for condition in CONDITIONS:
                 if condition == "adversarial" and adversary is None:
                     continue
                 pert = {"none": None, "random": "random", "adversarial": adversary}[condition]
                 trace = record_episodes(config, prot_params, prot_lam, pert, **kw)
+                _diagnose(diag, (name, "protagonist", condition), trace, schedule.PROTAGONIST)
+                if condition == "adversarial":
+                    _diagnose(diag, (name, "adversary", condition), trace, schedule.ADVERSARY)
                 if condition == "adversarial" and name in EPISODE_CONFIGS and name not in traces:
                     traces[name] = trace  # the first run's (seed 0 first)
                 for h in horizons:
@@ -336,6 +343,7 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
             if name in ADV_CONFIGS and config.learns_adversary:
                 own = ev.TrainedAgent(config, snap["adversary"], hp["adversary"].risk_lambda, f"{name} adversary")
                 trace = record_episodes(config, prot_params, prot_lam, own, adv_per_seed=True, **kw)
+                _diagnose(diag, (name, "adversary", OWN), trace, schedule.ADVERSARY)
                 for h in horizons:
                     _extend(cells, ("adversary", OWN, h), seed_aucs(trace, schedule.ADVERSARY, h))
         seeds_of[name] = seeds
@@ -346,7 +354,16 @@ def analyse(runs_dir: str | Path, *, episodes: int | None = None, max_steps: int
             out.append(summarize(name, agent, condition, h, seeds, aucs, shares, notes_of[agent]))
         log(f"[risk] {name}: {len(seeds)} seed(s) scored" + (f" in {len(runs)} runs" if len(runs) > 1 else ""))
     settings["adversary"] = None if adversary is None else adversary.source
-    return RiskAnalysis(results, traces, seeds_of, settings, notes, baselines)
+    diagnostics = [{"config": c, "agent": a, "condition": k, "seeds": seeds_of[c], **vals}
+                   for (c, a, k), vals in diag.items()]
+    return RiskAnalysis(results, traces, seeds_of, settings, notes, baselines, diagnostics)
+
+
+def _diagnose(diag: dict, key: tuple, trace: Trace, agent_id: int) -> None:
+    """Append one run's per-seed risk diagnostics of ``agent_id`` to the cell ``key`` of :func:`analyse`."""
+    cell = diag.setdefault(key, {"risk_term": [], "action_gap": [], "risk_flip": []})
+    for k, v in trace.diagnostics(agent_id).items():
+        cell[k] += v
 
 
 def _extend(cells: dict, key: tuple, scored: tuple[list[float], list[float]]) -> None:
@@ -391,256 +408,6 @@ def paired_verdict(a: AUCResult, b: AUCResult) -> tuple[str, stats.Interval | No
     return "no clear difference", iv
 
 
-# --- figures ------------------------------------------------------------------------------------
-def episode_choice(traces: Mapping[str, Trace]) -> int:
-    """The episode of the variance figure (seed 0 of every run shown): the lowest-index fixed episode
-    in which every shown driver has a catastrophe step, else the lowest in which any has one, else 0."""
-    crashed = np.stack([t.catastrophe[0].any(axis=0) for t in traces.values()])  # [configs, E]
-    for hits in (crashed.all(axis=0), crashed.any(axis=0)):
-        if hits.any():
-            return int(np.flatnonzero(hits)[0])
-    return 0
-
-
-def plot_episode_variance(traces: Mapping[str, Trace], path: str | Path, episode: int) -> str:
-    """Variance of the chosen action along one episode (seed 0), catastrophe steps shaded, one panel per run."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(12, 2.6 * len(traces) + 0.6))
-    axes = np.atleast_1d(fig.subplots(len(traces), 1, sharex=True))
-    for ax, (name, tr) in zip(axes, traces.items()):
-        length = int(tr.length[0, episode])
-        t = np.arange(length)
-        who, var, cat = tr.who[0, :length], tr.var[0, :length, episode], tr.catastrophe[0, :length, episode]
-        prot = who == schedule.PROTAGONIST
-        ax.plot(t[prot], var[prot], color="tab:blue", lw=1.0, marker=".", ms=2.5,
-                label="protagonist's Var_k Q(s, a) of its action")
-        ax.fill_between(t, 0, 1, where=cat, transform=ax.get_xaxis_transform(), color="tab:red", alpha=0.25,
-                        step="mid", lw=0, label="catastrophe step")
-        ax.plot(t[~prot], np.zeros((~prot).sum()), "|", color="black", ms=6, label="adversary's turn")
-        ax.set_title(f"{name} (seed 0), episode {episode}, under the trained adversary", fontsize=10)
-        ax.set_ylabel("head variance")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[-1].set_xlabel("step")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100, format="png")
-    return str(path)
-
-
-def plot_aucs(results: Sequence[AUCResult], path: str | Path, horizons: Sequence[int] = HORIZONS) -> str:
-    """The AUCs per config (mean over seeds, 95% interval), conditions as groups, one panel per horizon."""
-    from matplotlib.figure import Figure
-
-    configs = [c for c in CONFIGS if any(r.config == c for r in results)]
-    groups = [*CONDITIONS, OWN]
-    fig = Figure(figsize=(13, 4.4))
-    axes = np.atleast_1d(fig.subplots(1, len(horizons), sharey=True))
-    width = 0.8 / len(groups)
-    for ax, h in zip(axes, horizons):
-        labelled: set[str] = set()
-        for i, cfg in enumerate(configs):
-            cells = {r.condition: r for r in results if r.config == cfg and r.horizon == h}
-            if any(r.note == NO_VARIANCE for r in cells.values()):
-                ax.text(i, 0.2, "k = 1:\nno variance", ha="center", va="center", fontsize=8, color="gray")
-                continue
-            for j, g in enumerate(groups):
-                r = cells.get(g)
-                if r is None or r.interval is None:
-                    continue
-                x, iv = i + (j - (len(groups) - 1) / 2) * width, r.interval
-                ax.errorbar([x], [iv.mean], yerr=[[iv.mean - iv.lo], [iv.hi - iv.mean]], fmt="o", ms=5,
-                            color=COLORS[g], capsize=3, label=None if g in labelled else LABELS[g])
-                labelled.add(g)
-                ax.scatter([x] * len(r.per_seed), list(r.per_seed.values()), s=6, color=COLORS[g], alpha=0.4)
-        ax.axhline(0.5, color="black", lw=0.8, ls="--")
-        ax.set_xlim(-0.6, len(configs) - 0.4)
-        ax.set_xticks(range(len(configs)))
-        ax.set_xticklabels(configs, rotation=20, fontsize=8)
-        ax.set_ylim(0, 1)
-        ax.set_title(f"catastrophe within the next {h} steps", fontsize=10)
-        ax.grid(alpha=0.3, axis="y")
-    axes[0].set_ylabel("ROC AUC of Var_k Q (mean over seeds)")
-    handles, labels = [], []
-    for ax in axes:
-        for hd, lab in zip(*ax.get_legend_handles_labels()):
-            if lab not in labels:
-                handles.append(hd)
-                labels.append(lab)
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
-    fig.subplots_adjust(left=0.06, right=0.99, top=0.9, bottom=0.25, wspace=0.08)
-    fig.savefig(path, dpi=100, format="png")
-    return str(path)
-
-
-# --- the report ---------------------------------------------------------------------------------
-def _cell(r: AUCResult | None) -> str:
-    if r is None:
-        return "—"
-    if r.note:
-        return r.note
-    iv, n = r.interval, len(r.per_seed)
-    if iv is None:
-        return f"undefined (0/{n} seeds)"
-    body = f"{iv.mean:.2f}" if iv.n < 2 else f"{iv.mean:.2f} [{iv.lo:.2f}, {iv.hi:.2f}]"
-    return body + (f" ({iv.n}/{n} seeds)" if iv.n < n else "")
-
-
-def _share(r: AUCResult | None) -> str:
-    vals = [] if r is None else [v for v in r.positive_share.values() if not math.isnan(v)]
-    return f"{100 * np.mean(vals):.1f}%" if vals else "—"
-
-
-def _find(results, config, agent, condition, h):
-    return next((r for r in results if (r.config, r.agent, r.condition, r.horizon) == (config, agent, condition, h)),
-                None)
-
-
-def _json(r: AUCResult) -> dict:
-    iv = r.interval
-    nan = lambda v: None if math.isnan(v) else v  # noqa: E731
-    return {"config": r.config, "agent": r.agent, "condition": r.condition, "horizon": r.horizon,
-            "per_seed": {str(s): nan(v) for s, v in r.per_seed.items()},
-            "positive_share": {str(s): nan(v) for s, v in r.positive_share.items()},
-            "mean": None if iv is None else iv.mean, "lo": None if iv is None else iv.lo,
-            "hi": None if iv is None else iv.hi, "n": 0 if iv is None else iv.n, "note": r.note,
-            "verdict": chance_verdict(r)}
-
-
-METHOD = """\
-**Score.** At each of its own turns t, the acting agent's head variance of the action it chose,
-Var_k Q(s_t, a_t) = 1/k Σ_i (Q^i(s_t, a_t) − Q̄(s_t, a_t))² over its k heads (eq. 5). The agents act as in
-`evaluate`: greedily on the head mean, the protagonist on Q̄ − λ Var, the adversary on Q̄ + λ Var, each
-seed with the λ it trained with. `dqn` (k = 1) has no variance and gets no AUC.
-
-**Episodes.** The fixed evaluation episodes of `evaluate` (the same reset keys `start_keys`, rollout key
-`EVAL_SEED` = {seed}, {episodes} episodes of at most {max_steps} steps per seed, one perturbation after
-every {perturb_every} protagonist actions), final snapshot of every run, every seed. Conditions: **none**;
-**random** (a uniformly random action); **trained adversary** ({adversary}); and, for the adversaries of
-`bsdqnadv` / `bsdqnadvriskaverse`, **own adversary**: seed s's adversary against seed s's protagonist of
-the same run, scored on the adversary's turns.
-
-**Label** at horizon h ∈ {{{horizons}}}: step t is positive when a catastrophe (a step with catastrophe
-reward < 0: damage or stuck) happens at one of the steps t, t+1, …, t+h−1 (step t's catastrophe is the
-outcome of the action at t). Left out: the 10 steps after each catastrophe step (the car is at the wall,
-or bouncing off it, already: the question is whether the variance sees a crash coming, not whether it is high in one), and
-steps whose window runs past the end of their episode (t + h > episode length) with no catastrophe in it
-(label unknown; an episode that a crash ends keeps the steps before the crash).
-
-**AUC.** Per seed, over all its episodes' labelled turns: the ROC AUC = U / (n_pos · n_neg) with U the
-Mann–Whitney statistic, the probability that a positive step's variance exceeds a negative step's, ties
-counted 1/2 (0.5 = chance; above 0.5: more variance before catastrophes). Undefined for a seed without
-both classes (left out of the mean; the cell then says how many seeds count). Cells: the mean over seeds
-with its 95% percentile bootstrap interval over seeds (`stats.bootstrap_interval`; exact enumeration for
-up to 6 seeds).
-
-**Verdicts.** *Better than chance*: the interval's lower end is above 0.5 (*worse*: its upper end below
-0.5), with at least 2 seeds. *Risk-averse vs bsdqn*: the per-seed difference AUC(risk-averse) − AUC(bsdqn)
-over the seeds both have (same seed number, same episodes), mean with its paired bootstrap interval
-(`stats.paired_difference`); *higher* when the interval lies above 0, *lower* below, else no clear difference.
-
-**A trivial predictor beside it.** A high AUC alone may only say that the car is visibly in trouble before
-a crash. So the same AUC is computed, on the same steps and labels, for the car's distance from the centre
-line (|p| over the wall's offset, in the state the protagonist acts on), and the variance's AUC is compared
-with it per seed as above (*higher*: the variance tells more about a coming crash than where the car is).
-"""
-
-
-def risk_markdown(analysis: RiskAnalysis, figures: Mapping[str, str], horizons: Sequence[int] = HORIZONS,
-                  runs_dir: str = "") -> str:
-    """The text of ``risk.md`` for an :func:`analyse` result and the figure file names."""
-    res, st = analysis.results, analysis.settings
-    configs = [c for c in CONFIGS if c in analysis.seeds]
-    conds = [c for c in CONDITIONS if any(r.condition == c for r in res)]
-    lines = ["# Does the ensemble's variance see the risk?", "",
-             f"Runs: `{runs_dir}` (final snapshots; seeds: "
-             + ", ".join(f"{c} {len(s)}" for c, s in analysis.seeds.items()) + ").", ""]
-    lines += [f"*Note: {n}.*" for n in analysis.notes] + ([""] if analysis.notes else [])
-    lines += ["## Method", "", METHOD.format(adversary=st.get("adversary") or "none", horizons=", ".join(map(str, horizons)),
-                                             **{k: st.get(k, "?") for k in ("seed", "episodes", "max_steps",
-                                                                            "perturb_every")}), ""]
-    lines += ["## The protagonist's variance", ""]
-    for h in horizons:
-        lines += [f"ROC AUC of the protagonist's variance for a catastrophe within the next **{h}** steps "
-                  "(mean over seeds [95% bootstrap interval]):", "",
-                  "| config | " + " | ".join(LABELS[c] for c in conds) + " |",
-                  "|---|" + "---|" * len(conds)]
-        lines += [f"| {c} | " + " | ".join(_cell(_find(res, c, "protagonist", k, h)) for k in conds) + " |"
-                  for c in configs]
-        lines.append("")
-    lines += ["Share of labelled protagonist turns that are positive (catastrophe within h steps; seed mean), "
-              + " · ".join(f"h = {h}" for h in horizons) + ":", "",
-              "| config | " + " | ".join(LABELS[c] for c in conds) + " |", "|---|" + "---|" * len(conds)]
-    lines += [f"| {c} | " + " | ".join(" · ".join(_share(_find(res, c, "protagonist", k, h)) for h in horizons)
-                                       for k in conds) + " |" for c in configs]
-    base = analysis.baselines
-    if base:
-        lines += ["", "### A trivial predictor beside it", "",
-                  "The same AUC, the same steps and labels, with the car's distance from the centre line "
-                  "(|p| over the wall's offset, in the state the protagonist acts on) as the score instead "
-                  "of the variance: what the position alone says about a coming crash "
-                  + " · ".join(f"h = {h}" for h in horizons) + ":", "",
-                  "| config | " + " | ".join(LABELS[c] for c in conds) + " |", "|---|" + "---|" * len(conds)]
-        lines += [f"| {c} | " + " | ".join(" · ".join(_cell(_find(base, c, BASELINE_AGENT, k, h)) for h in horizons)
-                                           for k in conds) + " |" for c in configs]
-    adv = [c for c in ADV_CONFIGS if any(r.config == c and r.agent == "adversary" for r in res)]
-    lines += ["", "## The adversary's variance", ""]
-    if adv:
-        lines += ["ROC AUC of each seed's adversary's variance at its own turns, against its own run's "
-                  "protagonist (share of positive turns after the AUC):", "",
-                  "| config | " + " | ".join(f"h = {h}" for h in horizons) + " |", "|---|" + "---|" * len(horizons)]
-        lines += [f"| {c} | " + " | ".join(f"{_cell(r)} · {_share(r)}" for h in horizons
-                                           for r in [_find(res, c, "adversary", OWN, h)]) + " |" for c in adv]
-    else:
-        lines.append("No adversarial run with a learned adversary.")
-    lines += ["", "## Figures", ""]
-    if "episode" in figures:
-        lines += [f"![variance along an episode]({figures['episode']})", "",
-                  f"*The protagonist's variance of its chosen action along fixed episode {figures['episode_index']} "
-                  "(seed 0 of each run, under the trained adversary); red: catastrophe steps; ticks: the "
-                  "adversary's turns. The episode is chosen by a rule (`risk.episode_choice`): the lowest-index "
-                  "fixed episode in which every shown driver has a catastrophe, else the lowest in which any "
-                  "has one, else episode 0.*", ""]
-    lines += [f"![AUCs per config]({figures['auc']})", "",
-              "*ROC AUC per config and condition (dot: mean over seeds, bar: 95% bootstrap interval, faint "
-              "dots: seeds); dashed: chance (0.5).*", ""]
-    lines += ["## What the numbers say", ""]
-    for h in horizons:
-        cells = [r for r in res if r.horizon == h and not r.note]
-        better = [r for r in cells if chance_verdict(r) == "better than chance"]
-        lines.append(f"**Horizon {h}.** The variance predicts a catastrophe better than chance in "
-                     f"{len(better)} of {len(cells)} cells with variance.")
-        for r in res:
-            if r.horizon == h:
-                verdict = chance_verdict(r)
-                lines.append(f"- {r.config}, {r.agent}, {LABELS[r.condition]}: {verdict}"
-                             + ("." if r.note or r.interval is None else f" ({_cell(r)})."))
-        against = [paired_verdict(r, b)[0] for r in res if r.horizon == h and r.agent == "protagonist"
-                   and not r.note for b in [_find(analysis.baselines, r.config, BASELINE_AGENT, r.condition, h)]
-                   if b is not None]
-        if against:
-            lines.append(f"- Against the trivial predictor (|offset|, same steps, paired over seeds): the variance's "
-                         f"AUC is higher in {against.count('higher')}, lower in {against.count('lower')} of "
-                         f"{len(against)} protagonist cells.")
-        compared = []
-        for cfg in RISK_AVERSE_CONFIGS:
-            for cond in conds:
-                a, b = _find(res, cfg, "protagonist", cond, h), _find(res, BASELINE, "protagonist", cond, h)
-                if a is None or b is None:
-                    continue
-                verdict, iv = paired_verdict(a, b)
-                compared.append(verdict)
-                diff = "" if iv is None or iv.n < 2 else \
-                    f" (AUC difference {iv.mean:+.3f} [{iv.lo:+.3f}, {iv.hi:+.3f}] over {iv.n} paired seeds)"
-                lines.append(f"- {cfg} vs {BASELINE}, {LABELS[cond]}: the risk-averse protagonist's AUC: "
-                             f"{verdict}{diff}.")
-        if compared:
-            lines.append(f"- Risk-averse vs {BASELINE}: higher in {compared.count('higher')}, lower in "
-                         f"{compared.count('lower')} of {len(compared)} comparisons.")
-        lines.append("")
-    return "\n".join(lines)
-
-
 def default_runs(results_dir: str | Path) -> Path:
     """Where a results folder's runs are: ``RESULTS/runs`` (reproduce's ``OUT``), else ``RESULTS/../runs``
     (a pass folder such as ``OUT/stress-K``); FileNotFoundError if neither is a folder."""
@@ -652,43 +419,11 @@ def default_runs(results_dir: str | Path) -> Path:
                             "give --runs RUNS_DIR")
 
 
-def write_risk_report(results_dir: str | Path, runs_dir: str | Path | None = None, *,
-                      episodes: int | None = None, max_steps: int | None = None,
-                      horizons: Sequence[int] = HORIZONS, log: Callable[[str], None] = print,
-                      runs_of: Callable[[Path, str], Sequence[RunDir]] | None = None) -> Path:
-    """Analyse the runs and write ``risk.md``, ``risk.json``, ``risk_episode.png``, ``risk_auc.png`` in ``results_dir``.
-
-    ``runs_dir`` defaults to :func:`default_runs`; ``episodes`` / ``max_steps`` to each config's eval section;
-    ``runs_of`` as in :func:`analyse`.
-    Returns the path of ``risk.md``.
-    """
-    results_dir = Path(results_dir)
-    runs_dir = default_runs(results_dir) if runs_dir is None else Path(runs_dir)
-    analysis = analyse(runs_dir, episodes=episodes, max_steps=max_steps, horizons=horizons, log=log,
-                       runs_of=runs_of)
-    results_dir.mkdir(parents=True, exist_ok=True)
-    figs: dict[str, Any] = {"auc": Path(plot_aucs(analysis.results, results_dir / "risk_auc.png", horizons)).name}
-    if analysis.traces:
-        shown = {c: analysis.traces[c] for c in EPISODE_CONFIGS if c in analysis.traces}
-        figs["episode_index"] = episode_choice(shown)
-        figs["episode"] = Path(plot_episode_variance(shown, results_dir / "risk_episode.png",
-                                                     figs["episode_index"])).name
-    (results_dir / "risk.json").write_text(json.dumps(
-        {"settings": analysis.settings, "runs": str(runs_dir), "notes": analysis.notes,
-         "horizons": list(horizons), "episode_figure": figs.get("episode_index"),
-         "results": [_json(r) for r in analysis.results],
-         "baselines": [_json(r) for r in analysis.baselines]}, indent=1))
-    path = results_dir / "risk.md"
-    path.write_text(risk_markdown(analysis, figs, horizons, str(runs_dir)))
-    log(f"wrote {path}")
-    return path
-
-
 __all__ = ["AUCResult", "RiskAnalysis", "Trace", "analyse", "catastrophe_within", "chance_verdict",
-           "default_runs", "episode_choice", "paired_verdict", "plot_aucs", "plot_episode_variance",
-           "record_episodes", "risk_markdown", "roc_auc", "seed_aucs", "write_risk_report"]
+           "default_runs", "paired_verdict", "record_episodes", "roc_auc", "seed_aucs"]
 
-if __name__ == "__main__":  # ``python -m rararl_jax.risk``: the CLI lives in rararl_jax.cli
-    from rararl_jax.cli import exit_with, risk_main
+if __name__ == "__main__":  # ``python -m rararl_jax.risk``: the CLI is rararl_jax.risk_cli
+    from rararl_jax.cliutil import exit_with
+    from rararl_jax.risk_cli import main
 
-    exit_with(risk_main)
+    exit_with(main)

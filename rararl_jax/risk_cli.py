@@ -1,6 +1,6 @@
 """``python -m rararl_jax.risk RESULTS_DIR [--runs RUNS_DIR] [--episodes N]``: does the variance see the risk?
 
-Only parses arguments and calls :func:`rararl_jax.risk.write_risk_report` (with
+Only parses arguments and calls :func:`rararl_jax.risk_report.write_risk_report` (with
 :func:`rararl_jax.reproduce.seed_runs`, so every seed run of a config is scored); nothing
 imports it but ``risk.py``'s ``__main__`` shim (and the :mod:`rararl_jax.cli` names).
 """
@@ -30,7 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     def go() -> int:
         from rararl_jax._xla import enable_compilation_cache
         from rararl_jax.reproduce import seed_runs
-        from rararl_jax.risk import write_risk_report
+        from rararl_jax.risk_report import write_risk_report
 
         enable_compilation_cache()
         if args.episodes is not None and args.episodes < 1:

@@ -199,5 +199,31 @@ def spearman_p(a: Sequence[float], b: Sequence[float]) -> float:
 
 
 __all__ = ["EXACT_MAX_N", "EXACT_PERMUTATIONS_MAX_N", "Interval", "LEVEL", "MAX_SEEDS_NEEDED", "PERMUTATIONS",
-           "average_ranks", "bootstrap_interval", "bootstrap_means", "paired_difference", "seeds_needed", "spearman",
-           "spearman_p"]
+           "average_ranks", "bootstrap_interval", "bootstrap_means", "paired_difference", "paired_t", "seeds_needed",
+           "spearman", "spearman_p", "t_interval"]
+
+
+def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval:
+    """The Student-t interval of a mean: ``mean -+ t_{(1+level)/2, n-1} sd / sqrt(n)`` (sd with n - 1).
+
+    Assumes the values (seeds) are independent draws of a roughly normal quantity; with one
+    value, ``lo == hi == mean``. NaN values are left out.
+    """
+    from scipy import stats as sps
+
+    x = np.asarray([v for v in values if not math.isnan(v)], np.float64)
+    if x.size == 0:
+        raise ValueError("t_interval of no values")
+    mean = float(x.mean())
+    if x.size == 1:
+        return Interval(mean, mean, mean, 1)
+    half = float(sps.t.ppf((1.0 + level) / 2.0, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
+    return Interval(mean, mean - half, mean + half, int(x.size))
+
+
+def paired_t(a: Mapping[int, float], b: Mapping[int, float], level: float = LEVEL) -> Interval | None:
+    """:func:`t_interval` of ``a[s] - b[s]`` over the seeds ``s`` both have (finite in both); None if none."""
+    shared = sorted(s for s in set(a) & set(b) if not (math.isnan(a[s]) or math.isnan(b[s])))
+    if not shared:
+        return None
+    return t_interval([a[s] - b[s] for s in shared], level)

@@ -12,7 +12,7 @@ from rararl_jax.agent import (
     action_values, bootstrap_mask, draw_heads, epsilon_greedy, head_mean, head_variance,
     risk_adjusted,
 )
-from rararl_jax.agent.ensemble import MAX_INVERSION_RATE, poisson_by_inversion
+from rararl_jax.agent.ensemble import MAX_INVERSION_RATE, RISK_AVERSE, RISK_SEEKING, poisson_by_inversion, risk_probe
 
 TRANSFORMS = [pytest.param(lambda f: f, id="eager"), pytest.param(jax.jit, id="jit")]
 RNG = np.random.default_rng(0)
@@ -126,3 +126,25 @@ def test_bootstrap_mask_above_the_inversion_rate_uses_jax_poisson():
     m = np.asarray(jax.jit(lambda k: bootstrap_mask(k, 256, 10, 50.0, 10))(jax.random.key(0)))
     assert m.mean() == pytest.approx(50.0, rel=0.02) and m.var() == pytest.approx(50.0, rel=0.15)
     assert MAX_INVERSION_RATE < 50.0
+
+
+@pytest.mark.parametrize("tf", TRANSFORMS)
+def test_risk_probe_on_a_hand_built_q(tf):
+    # two envs, three actions; values Q and variances Var worked out by hand
+    q = jnp.array([[1.00, 0.90, 0.00], [2.0, 0.0, 1.5]], jnp.float32)
+    var = jnp.array([[1.00, 0.00, 0.00], [0.0, 0.0, 10.0]], jnp.float32)
+    actions = jnp.array([0, 2], jnp.int32)
+    averse = tf(lambda q, v, a: risk_probe(q, v, 0.2, RISK_AVERSE, a))(q, var, actions)
+    # env 0: Q - 0.2 Var = [0.8, 0.9, 0]: the term flips the choice 0 -> 1; env 1: [2, 0, -0.5]: no flip
+    np.testing.assert_allclose(averse.term, [0.2, 2.0], rtol=1e-6)
+    np.testing.assert_allclose(averse.gap, [0.1, 0.5], rtol=1e-5)
+    np.testing.assert_array_equal(averse.flip, [1.0, 0.0])
+    np.testing.assert_allclose(averse.var, [1.0, 10.0])
+    seeking = tf(lambda q, v, a: risk_probe(q, v, 0.2, RISK_SEEKING, a))(q, var, actions)
+    # Q + 0.2 Var = [1.2, 0.9, 0] and [2, 0, 3.5]: env 1 flips 0 -> 2
+    np.testing.assert_array_equal(seeking.flip, [0.0, 1.0])
+    zero = tf(lambda q, v, a: risk_probe(q, v, 0.0, RISK_AVERSE, a))(q, var, actions)
+    np.testing.assert_array_equal(zero.flip, [0.0, 0.0])
+    np.testing.assert_array_equal(zero.term, [0.0, 0.0])
+    for leaf in averse:
+        assert leaf.dtype == jnp.float32 and leaf.shape == (2,)

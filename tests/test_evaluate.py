@@ -180,7 +180,7 @@ def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
 
     # 8 episodes, not the smoke scale's 2: on those two, a car that brakes and stands still
     # ends both episodes alike whatever the lambda, and the test could not tell the lambdas apart
-    cfg = load_config("bsdqnrandriskaverse", "smoke", ["eval.episodes=8"])
+    cfg = load_config("bsdqnrandriskaverse", "smoke", ["eval.episodes=8", "eval.risk_term_at_test=true"])
     base = build.default_hparams(cfg)
     lams = (0.0, 1000.0)
     hp = sweep.stack_hparams([{**base, "protagonist": base["protagonist"].replace(risk_lambda=lam)} for lam in lams])
@@ -194,7 +194,7 @@ def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
     def alone(i, lam):
         """Seed i evaluated on its own, with a config whose protagonist lambda is ``lam``."""
         own = dataclasses.replace(cfg, protagonist=dataclasses.replace(cfg.protagonist, risk_lambda=lam))
-        actor = ev.network_actor(own, "protagonist", jax.tree.map(lambda x: np.asarray(x)[i], params))
+        actor = ev.trained_actor(own, "protagonist", jax.tree.map(lambda x: np.asarray(x)[i], params))
         return ev.evaluate_actors(env, actor, None, num_episodes=cfg.eval.episodes, max_steps=cfg.eval.max_steps)
 
     keys = ("total_progress", "pure_progress", "catastrophe", "reward")
@@ -204,3 +204,24 @@ def test_a_lambda_sweep_is_scored_with_each_seeds_own_lambda(tmp_path):
             assert rows[i][k] == pytest.approx(want[k], rel=1e-5, abs=1e-5), (i, k)
     wrong = alone(1, cfg.protagonist.risk_lambda)  # what the config's lambda would have scored
     assert any(abs(wrong[k] - rows[1][k]) > 1e-3 for k in keys), (wrong, rows[1])
+
+    # The paper's reading (eval.risk_term_at_test: false, the default) acts on the head mean alone:
+    # the same snapshot then drives alike whatever its lambda, and differs from the term's reading
+    # only where lambda > 0; the evaluation cache keys on the reading.
+    cache = tmp_path / "cache"
+    mean = ev.evaluate_run(out, None, log=lambda line: None, risk_term_at_test=False, cache=cache)
+    term = ev.evaluate_run(out, None, log=lambda line: None, risk_term_at_test=True, cache=cache)
+    assert json.loads(next(cache.iterdir()).read_text())["spec"]["risk_term_at_test"] is True
+    by = lambda rs, seed, cond: next(r for r in rs if r["seed"] == seed and r["condition"] == cond)  # noqa: E731
+    for cond in ("none", "random"):
+        assert {k: by(mean, 0, cond)[k] for k in keys} == {k: by(term, 0, cond)[k] for k in keys}  # lambda 0
+    assert any(by(mean, 1, "none")[k] != by(term, 1, "none")[k] for k in keys)  # lambda 1000
+    assert by(term, 1, "none")["protagonist_risk_flip"] > 0  # the term flipped choices it acted on
+    assert by(mean, 0, "none")["protagonist_risk_flip"] == 0 and by(mean, 0, "none")["protagonist_risk_term"] == 0
+    obs = jax.vmap(env.reset)(jax.random.split(jax.random.key(5), 64)).obs  # 64 start states
+    state = type("S", (), {"obs": obs})()
+    for i, lam in enumerate(lams):
+        seed = jax.tree.map(lambda x: np.asarray(x)[i], params)
+        acts = [np.asarray(ev.trained_actor(cfg, "protagonist", seed, lam, risk_term=t).act(jax.random.key(0), state))
+                for t in (False, True)]
+        assert (acts[0] != acts[1]).any() == (lam > 0), lam

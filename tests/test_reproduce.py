@@ -114,8 +114,12 @@ def test_reproduce_writes_every_file(smoke_results):
     assert "| *scripted driver* |" in powered and "### Adv. vs scripted" in powered
     assert "final bsdqnadvriskaverse adversary" in (smoke_results / "table1.md").read_text()
     index = (smoke_results / "index.md").read_text()
-    for part in ("curves_none.png", "filmstrip.png", "## Claims", "Table 1, powered", "commit:"):
+    for part in ("curves_none.png", "filmstrip.png", "## Claims", "Table 1, powered", "commit:", "readings.md"):
         assert part in index, part
+    both = (smoke_results / "readings.md").read_text()  # the risk configs under both test-time readings
+    for config in ("bsdqnrandriskaverse", "bsdqnadvriskaverse"):
+        for cond in ("none", "random", "adversarial", "wall_seeker"):
+            assert f"| {config} | {cond} |" in both, (config, cond)
     if not rp.reference_available("smoke"):
         assert "STAND-IN" in powered and "STAND-IN" in index
     rows = [json.loads(line) for line in (smoke_results / "curves.jsonl").read_text().splitlines()]

@@ -68,7 +68,7 @@ def test_turn_without_perturber_and_done_envs(env):
     assert np.asarray(out.actors).tolist() == [PROTAGONIST, NO_ACTOR, PROTAGONIST]
 
 
-def test_network_actor_acts_on_the_risk_adjusted_values():
+def test_ensemble_actor_acts_on_the_risk_adjusted_values():
     net = EnsembleQNetwork(num_heads=4, num_actions=5, torso="mlp", mlp_features=(8,), hidden=8)
     obs = jax.random.normal(jax.random.key(0), (6, 3))
     params = net.init(jax.random.key(1), obs)
@@ -85,6 +85,30 @@ def test_network_actor_acts_on_the_risk_adjusted_values():
     np.testing.assert_allclose(np.asarray(greedy.value(obs)), q.mean(1).max(-1), rtol=1e-6)
     explore = rollout.ensemble_actor(net.apply, params, 0.0, -1.0, epsilon=1.0).act(jax.random.key(3), state)
     assert explore.dtype == jnp.int32 and set(np.asarray(explore).tolist()) <= set(range(5))
+
+
+def test_ensemble_actor_without_the_risk_term_acts_on_the_head_mean_and_probes_the_term():
+    net = EnsembleQNetwork(num_heads=4, num_actions=5, torso="mlp", mlp_features=(8,), hidden=8)
+    obs = jax.random.normal(jax.random.key(0), (64, 3))
+    params = net.init(jax.random.key(1), obs)
+    q = np.asarray(net.apply(params, obs), np.float64)
+    state = type("S", (), {"obs": obs})()
+    lam = 50.0  # large enough that the term changes some choices
+    plain = rollout.ensemble_actor(net.apply, params, lam, ensemble.RISK_AVERSE, risk_term=False)
+    actions, probe = plain.probe(jax.random.key(2), state)
+    np.testing.assert_array_equal(np.asarray(actions), np.argmax(q.mean(1), axis=-1))
+    np.testing.assert_array_equal(np.asarray(plain.act(jax.random.key(2), state)), np.asarray(actions))
+    adjusted = np.argmax(q.mean(1) - lam * q.var(1), axis=-1)
+    flips = adjusted != np.argmax(q.mean(1), axis=-1)
+    assert 0 < flips.sum() < 64
+    np.testing.assert_array_equal(np.asarray(probe.flip), flips.astype(np.float32))
+    chosen = q.var(1)[np.arange(64), np.asarray(actions)]
+    np.testing.assert_allclose(np.asarray(probe.term), lam * chosen, rtol=1e-4)
+    with_term = rollout.ensemble_actor(net.apply, params, lam, ensemble.RISK_AVERSE)
+    np.testing.assert_array_equal(np.asarray(with_term.act(jax.random.key(2), state)), adjusted)
+    # a random actor has no probe: the turn reports NaN for it
+    acts, nan_probe = rollout.act_and_probe(rollout.random_actor(5), jax.random.key(3), state)
+    assert acts.shape == (64,) and np.isnan(np.asarray(nan_probe.term)).all()
 
 
 def test_episode_sums_add_and_finish():

@@ -66,6 +66,42 @@ def test_each_config_writes_outputs_and_runs_every_phase(smoke_runs, name):
     assert all(np.isfinite(r["protagonist_loss"]) for r in rows[1:])
 
 
+def test_risk_diagnostics_are_logged_per_chunk(smoke_runs):
+    def col(name, key):
+        return [r[key] for r in read_metrics(smoke_runs / name)]
+
+    for name, agents in (("bsdqnrandriskaverse", ("protagonist",)),
+                         ("bsdqnadvriskaverse", ("protagonist", "adversary"))):
+        for agent in agents:
+            # the adversary acts only after xi; every chunk where the agent acted has all three
+            rows = [r for r in read_metrics(smoke_runs / name) if r[f"{agent}_steps"] > 0 and r["step"] > 160]
+            assert rows, (name, agent)
+            for r in rows:
+                term, gap, flip = (r[f"{agent}_{k}"] for k in ("risk_term", "action_gap", "risk_flip"))
+                assert term is not None and math.isfinite(term) and term >= 0, (name, agent, r)
+                assert gap is not None and math.isfinite(gap) and gap >= 0, (name, agent, r)
+                assert flip is not None and 0.0 <= flip <= 1.0, (name, agent, r)
+    # lambda = 0: the term changes nothing
+    assert all(v == 0.0 for v in col("bsdqnrand", "protagonist_risk_flip"))
+    assert all(v == 0.0 for v in col("bsdqnrand", "protagonist_risk_term"))
+    # k = 1: no ensemble, no diagnostics
+    assert all(v is None or math.isnan(v) for v in col("dqn", "protagonist_risk_flip"))
+
+
+def test_risk_summary_reduces_over_the_acting_steps_only():
+    from rararl_jax.train import RiskMetrics, risk_summary
+
+    nan = float("nan")
+    term = np.array([[0.1, nan], [0.3, 0.2]], np.float32)  # [iterations, envs], NaN: did not act
+    gap = np.array([[1.0, nan], [3.0, 2.0]], np.float32)
+    flip = np.array([[1.0, nan], [0.0, 0.0]], np.float32)
+    out = risk_summary({"protagonist": RiskMetrics(term, gap, flip)})
+    assert out["protagonist_risk_term"] == pytest.approx(0.2)
+    assert out["protagonist_action_gap"] == pytest.approx(2.0)
+    assert out["protagonist_risk_flip"] == pytest.approx(1 / 3)
+    assert math.isnan(out["adversary_risk_flip"])
+
+
 @pytest.mark.slow
 def test_resume_in_a_fresh_process_equals_uninterrupted(smoke_runs, tmp_path):
     name = "bsdqnadvriskaverse"
