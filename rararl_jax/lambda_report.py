@@ -26,6 +26,7 @@ import numpy as np
 from rararl_jax import evaluate as ev
 from rararl_jax import readings, stats
 from rararl_jax.readings import READINGS, WINDOW, per_seed
+from rararl_jax.stats import holm  # re-exported: the one implementation is stats.holm
 from rararl_jax.lambda_sweep import ADV_CONFIG, run_name
 from rararl_jax.mdtable import markdown_table
 from rararl_jax.rundir import RunDir, read_metrics
@@ -62,16 +63,6 @@ def _p_value(diffs: Sequence[float]) -> float:
     if x.size < 2 or x.std(ddof=1) == 0:
         return 1.0 if x.size < 2 or np.all(x == 0) else 0.0
     return float(sps.ttest_1samp(x, 0.0).pvalue)
-
-
-def holm(pvalues: Mapping[Any, float]) -> dict[Any, float]:
-    """Holm's step-down adjusted p-values (family-wise error), ``{key: adjusted p}``."""
-    order = sorted(pvalues, key=lambda k: pvalues[k])
-    m, out, running = len(order), {}, 0.0
-    for i, k in enumerate(order):
-        running = max(running, min(1.0, (m - i) * pvalues[k]))
-        out[k] = running
-    return out
 
 
 def summarize(rows: Sequence[Mapping[str, Any]], points: Sequence[tuple[str, float]]) -> dict:

@@ -18,7 +18,15 @@ configurations needs.
   two configurations over the seeds they share (a paired bootstrap: seed
   ``s`` of one is compared with seed ``s`` of the other, on the same
   evaluation episodes).
-* :func:`seeds_needed`: how many seeds an undecided difference would need.
+* :func:`t_interval`, :func:`paired_t`: Student-t intervals of a mean and of a paired
+  per-seed difference (the primary intervals of the claims and the powered table);
+  :func:`t_pvalue` the two-sided p of the same one-sample t test.
+* :func:`holm`: Holm's step-down adjusted p-values, within a claim made of several comparisons.
+* :func:`t_power`, :func:`seeds_for_power`, :func:`all_power`, :func:`seeds_for_all`: the power of
+  the two-sided one-sample t test from the **non-central t** distribution (exact for normally
+  distributed per-seed differences, no normal approximation), and the seeds it needs for a power.
+* :func:`seeds_needed`: the older estimate, the n at which a t interval would just exclude 0 at the
+  observed effect (about 50% power); kept for its callers, the claims use :func:`seeds_for_power`.
 * Ranks: :func:`average_ranks`, Spearman's rho (:func:`spearman`) and its exact
   one-sided permutation p (:func:`spearman_p`), which the comparison with the
   paper's Table 1 orders the configurations by (:mod:`rararl_jax.paper_table`).
@@ -28,7 +36,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Iterable, Mapping, NamedTuple, Sequence
+from typing import Any, Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -199,8 +207,9 @@ def spearman_p(a: Sequence[float], b: Sequence[float]) -> float:
 
 
 __all__ = ["EXACT_MAX_N", "EXACT_PERMUTATIONS_MAX_N", "Interval", "LEVEL", "MAX_SEEDS_NEEDED", "PERMUTATIONS",
-           "average_ranks", "bootstrap_interval", "bootstrap_means", "paired_difference", "paired_t", "seeds_needed",
-           "spearman", "spearman_p", "t_interval"]
+           "POWER", "all_power", "average_ranks", "bootstrap_interval", "bootstrap_means", "holm",
+           "paired_difference", "paired_t", "seeds_for_all", "seeds_for_power", "seeds_needed", "spearman",
+           "spearman_p", "t_interval", "t_power", "t_pvalue"]
 
 
 def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval:
@@ -227,3 +236,90 @@ def paired_t(a: Mapping[int, float], b: Mapping[int, float], level: float = LEVE
     if not shared:
         return None
     return t_interval([a[s] - b[s] for s in shared], level)
+
+
+def t_pvalue(values: Sequence[float]) -> float:
+    """Two-sided p of the one-sample t test of mean 0 (the test :func:`t_interval` inverts); NaNs left out.
+
+    Fewer than two values: 1.0 (no evidence). Zero spread: 0.0 if the mean is not 0, else 1.0.
+    """
+    from scipy import stats as sps
+
+    x = np.asarray([v for v in values if not math.isnan(v)], np.float64)
+    if x.size < 2:
+        return 1.0
+    if x.std(ddof=1) == 0.0:
+        return 1.0 if x.mean() == 0.0 else 0.0
+    return float(sps.ttest_1samp(x, 0.0).pvalue)
+
+
+def holm(pvalues: Mapping[Any, float]) -> dict[Any, float]:
+    """Holm's step-down adjusted p-values (family-wise error over the keys), ``{key: adjusted p}``.
+
+    With the m p-values sorted ascending, the i-th (from 0) is adjusted to
+    ``max_{j <= i} min(1, (m - j) p_(j))``; a comparison is significant at family-wise level alpha
+    when its adjusted p is below alpha (Holm 1979). Ties keep the input order.
+    """
+    order = sorted(pvalues, key=lambda k: pvalues[k])
+    m, out, running = len(order), {}, 0.0
+    for i, k in enumerate(order):
+        running = max(running, min(1.0, (m - i) * pvalues[k]))
+        out[k] = running
+    return out
+
+
+POWER = 0.8  # the power a plan asks for
+
+
+def t_power(n: int | np.ndarray, effect: float, sd: float, alpha: float = 1.0 - LEVEL) -> float | np.ndarray:
+    """Power of the two-sided one-sample t test at level ``alpha`` with ``n`` values, true mean ``effect``.
+
+    Non-central t: with ``df = n - 1`` and non-centrality ``nc = effect sqrt(n) / sd``, the power is
+    ``P(T > t_c) + P(T < -t_c)``, T ~ nct(df, nc), ``t_c = t_{1 - alpha/2, df}``. ``sd == 0``: 1 where
+    ``effect != 0`` (the test is then certain), else ``alpha``. ``n`` may be an array (n >= 2).
+    """
+    from scipy import stats as sps
+
+    n_arr = np.asarray(n, np.float64)
+    if sd == 0.0 or not math.isfinite(sd):
+        out = np.full(n_arr.shape, 1.0 if effect != 0.0 and sd == 0.0 else alpha)
+    else:
+        df = n_arr - 1.0
+        tc = sps.t.ppf(1.0 - alpha / 2.0, df)
+        nc = effect * np.sqrt(n_arr) / sd
+        out = sps.nct.sf(tc, df, nc) + sps.nct.cdf(-tc, df, nc)
+    return float(out) if np.ndim(n) == 0 else out
+
+
+def all_power(n: int, effects_sds: Sequence[tuple[float, float]], alpha: float = 1.0 - LEVEL) -> float:
+    """A lower bound on the chance that **every** one of several t tests rejects (each at ``alpha``).
+
+    Bonferroni: ``P(all reject) >= 1 - sum_i (1 - power_i)`` (clipped at 0), whatever the
+    dependence between the tests; one test gives its own power. ``effects_sds``: ``(effect, sd)``
+    per test.
+    """
+    miss = sum(1.0 - t_power(n, e, s, alpha) for e, s in effects_sds)
+    return max(0.0, 1.0 - miss)
+
+
+def seeds_for_all(effects_sds: Sequence[tuple[float, float]], power: float = POWER,
+                  alpha: float = 1.0 - LEVEL, max_seeds: int = MAX_SEEDS_NEEDED) -> int | None:
+    """The smallest n >= 2 whose :func:`all_power` reaches ``power``; None if no n up to ``max_seeds`` does
+    (or a test has effect 0, or a NaN effect or spread)."""
+    if not effects_sds or any(e == 0.0 or not (math.isfinite(e) and math.isfinite(s)) for e, s in effects_sds):
+        return None
+    n = np.arange(2, max_seeds + 1)
+    miss = sum(1.0 - np.atleast_1d(t_power(n, e, s, alpha)) for e, s in effects_sds)
+    ok = np.flatnonzero(1.0 - miss >= power)
+    return int(n[ok[0]]) if ok.size else None
+
+
+def seeds_for_power(effect: float, sd: float, power: float = POWER, alpha: float = 1.0 - LEVEL,
+                    max_seeds: int = MAX_SEEDS_NEEDED) -> int | None:
+    """Seeds for ``power`` (default 80%) of the two-sided one-sample t test at ``alpha`` to detect a
+    true mean ``effect`` with per-seed spread ``sd`` (non-central t, :func:`t_power`).
+
+    The smallest n >= 2 with ``t_power(n, effect, sd, alpha) >= power``; None for ``effect == 0``
+    or more than ``max_seeds``. (E.g. effect = sd, alpha = 0.05: 10 seeds, power 0.80.)
+    """
+    return seeds_for_all([(effect, sd)], power, alpha, max_seeds)

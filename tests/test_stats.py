@@ -114,3 +114,70 @@ def test_spearman_and_its_exact_p():
     assert stats.spearman_p(range(6), range(6)) == pytest.approx(1 / 720)
     assert stats.spearman_p(range(6), range(6)[::-1]) == pytest.approx(1.0)
     assert 0.3 < stats.spearman_p([1, 2, 3, 4, 5, 6], [2, 1, 4, 3, 6, 5][::-1]) < 1.0
+
+
+# --------------------------------------------------------------------------- t, Holm, power (issue 29)
+
+
+def _with(mean, sd, n, seed=0):
+    """n values with exactly this sample mean and sample sd (ddof 1)."""
+    x = np.random.default_rng(seed).normal(size=n)
+    return (x - x.mean()) / x.std(ddof=1) * sd + mean
+
+
+def test_t_interval_and_its_p_agree_at_the_boundary():
+    from scipy.stats import t
+
+    n, sd = 8, 1.5
+    edge = t.ppf(0.975, n - 1) * sd / math.sqrt(n)  # the mean at which the 95% t interval touches 0
+    at = stats.t_interval(_with(edge, sd, n))
+    assert at.lo == pytest.approx(0.0, abs=1e-12) and stats.t_pvalue(_with(edge, sd, n)) == pytest.approx(0.05)
+    inside, outside = _with(edge * 0.5, sd, n), _with(edge * 2.0, sd, n)
+    assert stats.t_interval(inside).lo < 0 < stats.t_interval(inside).hi and stats.t_pvalue(inside) > 0.05
+    assert stats.t_interval(outside).lo > 0 and stats.t_pvalue(outside) < 0.05
+    assert stats.t_pvalue(-outside) == pytest.approx(stats.t_pvalue(outside))  # two-sided
+    assert stats.t_pvalue([1.0]) == 1.0 and stats.t_pvalue([0.0, 0.0]) == 1.0 and stats.t_pvalue([2.0, 2.0]) == 0.0
+
+
+def test_holm_worked_by_hand():
+    # sorted: d 0.005 x4 = 0.02; a 0.01 x3 = 0.03; c 0.03 x2 = 0.06; b 0.04 x1 = 0.04 -> max(0.06, 0.04)
+    got = stats.holm({"a": 0.01, "b": 0.04, "c": 0.03, "d": 0.005})
+    assert got == pytest.approx({"a": 0.03, "b": 0.06, "c": 0.06, "d": 0.02})
+    assert stats.holm({"x": 0.3}) == {"x": 0.3} and stats.holm({}) == {}
+    assert stats.holm({"a": 0.6, "b": 0.5}) == pytest.approx({"a": 1.0, "b": 1.0})  # capped at 1
+    from rararl_jax import lambda_report
+
+    assert lambda_report.holm is stats.holm  # one implementation
+
+
+def test_power_of_the_t_test_against_known_values_and_scipy():
+    from scipy import stats as sps
+
+    # Textbook values (e.g. G*Power, one-sample t, two-tailed, alpha 0.05): d = 1 needs 10 (power 0.803),
+    # d = 0.5 needs 34 (power 0.808).
+    assert stats.seeds_for_power(1.0, 1.0) == 10 and stats.t_power(10, 1.0, 1.0) == pytest.approx(0.8031, abs=1e-4)
+    assert stats.t_power(9, 1.0, 1.0) < 0.8
+    assert stats.seeds_for_power(0.5, 1.0) == 34 and stats.seeds_for_power(1.0, 2.0) == 34  # only d = effect/sd
+    assert stats.seeds_for_power(-0.5, 1.0) == 34  # two-sided
+    # Independently: the power is the rejection rate of simulated t tests
+    rng = np.random.default_rng(1)
+    sims = rng.normal(0.7, 1.3, size=(20_000, 12))
+    rate = np.mean(sps.ttest_1samp(sims, 0.0, axis=1).pvalue < 0.05)
+    assert stats.t_power(12, 0.7, 1.3) == pytest.approx(rate, abs=0.01)
+    # the normal approximation ((z_.975 + z_.8) sd / effect)^2 is the lower bound the t test exceeds
+    z = (sps.norm.ppf(0.975) + sps.norm.ppf(0.8)) ** 2 / 0.5 ** 2
+    assert math.ceil(z) == 32 < stats.seeds_for_power(0.5, 1.0)
+    # a stricter level (Holm's first step over 4 comparisons) needs more
+    assert stats.seeds_for_power(1.0, 1.0, alpha=0.05 / 4) > 10
+    assert stats.seeds_for_power(0.0, 1.0) is None and stats.seeds_for_power(0.01, 1.0) is None
+    assert stats.seeds_for_power(1.0, 0.0) == 2 and stats.t_power(5, 1.0, 0.0) == 1.0
+
+
+def test_power_that_every_test_rejects_is_bounded_below_by_bonferroni():
+    one = stats.t_power(10, 1.0, 1.0)
+    assert stats.all_power(10, [(1.0, 1.0)]) == pytest.approx(one)
+    assert stats.all_power(10, [(1.0, 1.0)] * 2) == pytest.approx(1 - 2 * (1 - one))
+    assert stats.all_power(10, [(1.0, 1.0)] * 8) == 0.0  # clipped
+    n = stats.seeds_for_all([(1.0, 1.0), (2.0, 1.0)])
+    assert stats.all_power(n, [(1.0, 1.0), (2.0, 1.0)]) >= 0.8 > stats.all_power(n - 1, [(1.0, 1.0), (2.0, 1.0)])
+    assert stats.seeds_for_all([(1.0, 1.0), (0.0, 1.0)]) is None and stats.seeds_for_all([]) is None
