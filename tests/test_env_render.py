@@ -33,11 +33,15 @@ def test_views_show_sky_road_walls_and_car():
 
 def test_class_grid_classes_follow_offset():
     tr = get_track("oval", width=12.0, wall_margin=2.0)  # kerb: half the 2 m margin
-    grid, origin, cell = render_lib.build_class_grid(tr)
-    def cls_at(s, p):
+    grid, arc, origin, cell = render_lib.build_class_grid(tr)
+    def cell_of(s, p):
         xy = np.asarray(track_lib.point_at(tr, s, p)[0])
         ix, iy = ((xy - origin) / cell).astype(int)
-        return grid[iy, ix]
+        return iy, ix
+    def cls_at(s, p):
+        return grid[cell_of(s, p)]
+    for s in (100.0, 600.0, 1400.0):  # each cell also knows its arc length (within a cell)
+        assert abs(arc[cell_of(s, 2.0)] - s) < cell
     assert cls_at(100.0, 3.0) in (render_lib.ASPHALT_A, render_lib.ASPHALT_B)
     assert cls_at(100.0, 5.9) == render_lib.EDGE
     assert cls_at(100.0, 6.5) in (render_lib.KERB_R, render_lib.KERB_W)

@@ -207,7 +207,12 @@ class DrivingEnv(brax_base.Env):
 
     def render(self, env_state: EnvState, view: str | None = None):
         """RGB uint8 [84, 84, 3] image of ``env_state`` from ``view`` (default: self.view)."""
-        return self.renderer.render(view or self.view, env_state.car.xy, env_state.car.heading)
+        return self.renderer.colours(self._index(env_state, view or self.view))
+
+    def _index(self, es: EnvState, view: str):
+        """Colour-table rows (uint8 [84, 84]) of the car's pose, its slippery patch drawn damp."""
+        wet = functools.partial(car_lib.patch_loss, self.params, self.track, es.car.patch)
+        return self.renderer.index(view, es.car.xy, es.car.heading, wet)
 
     def state_observation(self, es: EnvState):
         """float32 [34] state observation (layout: STATE_OBS_LAYOUT)."""
@@ -224,9 +229,7 @@ class DrivingEnv(brax_base.Env):
         return jnp.concatenate([head, near, ahead, walls, wet]).astype(jnp.float32)
 
     def _frame(self, es: EnvState):
-        if self.obs_type == "pixels":
-            return self.render(es)
-        return self.state_observation(es)
+        return self.render(es) if self.obs_type == "pixels" else self.state_observation(es)
 
     def frame(self, state: brax_base.State):
         """The newest frame of ``state.obs``: uint8 [84, 84, 3] for pixels (the
@@ -241,15 +244,12 @@ class DrivingEnv(brax_base.Env):
 
         Written for XLA:CPU (N = 256 envs, AutoReset: 11k -> ~37k env steps/s):
         the renderer returns a uint8 colour-index image and the RGB colour
-        gathers fuse into the one pass that writes the stack. Selecting between
-        a shifted stack and a tiled RGB frame, or returning the RGB frame as a
-        second output, made XLA materialise the [N, 84, 84, 3] frame first
-        (~4x slower); the per-env restart select inside that pass still cost
-        ~30%, so under ``vmap`` it only runs in steps where some env restarts
-        (see :func:`_stack_pusher`).
+        gathers fuse into the one pass that writes the stack (materialising the
+        [N, 84, 84, 3] frame first was ~4x slower); the per-env restart select
+        in that pass still cost ~30%, so under ``vmap`` it only runs in steps
+        where some env restarts (see :func:`_stack_pusher`).
         """
-        r = self.renderer
-        idx = r.index(self.view, es.car.xy, es.car.heading)
+        r, idx = self.renderer, self._index(es, self.view)
         if do_reset is None:
             return _shift_in(r, stack, idx)
         return _stack_pusher(r)(stack, idx, jnp.asarray(do_reset, bool))
@@ -287,9 +287,6 @@ class DrivingEnv(brax_base.Env):
                                patch=jnp.stack([span(5, 0.0, t.length), p.patch_depth * u[6]]))
         return EnvState(car=car, offset=off, angle=ang, step=jnp.int32(0), stuck_count=jnp.int32(0))
 
-    def _zero_metrics(self):
-        return {k: jnp.float32(0.0) for k in METRIC_KEYS}
-
     def reset(self, rng) -> brax_base.State:
         """Start an episode at a random position.
 
@@ -307,7 +304,7 @@ class DrivingEnv(brax_base.Env):
         zero = jnp.float32(0.0)
         info = {"first": jnp.float32(1.0), "terminated": zero, "truncated": zero, "rng": key}
         return brax_base.State(pipeline_state=es, obs=obs, reward=zero, done=zero,
-                               metrics=self._zero_metrics(), info=info)
+                               metrics={k: zero for k in METRIC_KEYS}, info=info)
 
     def step(self, state: brax_base.State, action) -> brax_base.State:
         """Advance one control step with ``action`` (int in [0, 9)).
