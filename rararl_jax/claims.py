@@ -1,38 +1,63 @@
-"""The paper's four robustness claims, each marked holds / does not hold / inconclusive from intervals.
+"""The paper's four robustness claims, each judged holds / does not hold / inconclusive by one rule.
 
 The statistic is each seed's catastrophe reward per episode (higher is
 better) averaged over the last ``window`` (3) snapshots, from curve rows (see
 :mod:`rararl_jax.rows`). Configurations share seeds and every model drives
 the same evaluation episodes, so a comparison "A beats B" is the per-seed
-difference ``d_s = A_s - B_s`` over the seeds both have, with its 95% paired
-bootstrap interval (:func:`rararl_jax.stats.paired_difference`). A seed is one
-replicate of the whole experiment, so a claim made of several comparisons
-averages them per seed first (one pooled ``d_s``) and bootstraps that.
+difference ``d_s = A_s - B_s`` over the seeds both have (paired).
 
-Verdict of an interval [lo, hi] of a difference claimed to be positive:
+The rule (:func:`decide`; the same words in docs/evaluation.md, "Claims"). A claim is made of m
+comparisons, each claimed positive (m = 6, 8, 4, 5 for (a)-(d)):
 
-* **holds**: lo > 0 (the improvement is there in the interval's every resample);
-* **does not hold**: hi <= 0 (no improvement in any resample: A is worse, or
-  exactly as good, e.g. both never crash);
-* **inconclusive**: otherwise, or with fewer than ``MIN_SEEDS`` (5) shared
-  seeds (a percentile bootstrap over 2-4 values covers far less than its
-  nominal 95%), or when a configuration the claim needs is missing.
+1. Each comparison is tested one-sided, H0: mean(d) <= 0 against mean(d) > 0, by the paired
+   t test over seeds (:func:`rararl_jax.stats.t_pvalue_greater`); Holm's step-down correction
+   across the claim's m comparisons (:func:`rararl_jax.stats.holm`) gives each its adjusted p.
+2. **inconclusive** if a comparison has fewer than ``MIN_SEEDS`` (5) shared seeds: too few to decide
+   anything either way.
+3. **does not hold** if some comparison's two-sided 95% Student-t interval of mean(d)
+   (:func:`rararl_jax.stats.t_interval`) lies entirely at or below 0 (hi <= 0): the data show the
+   opposite of the claim, or no difference at all (e.g. neither configuration ever crashes).
+4. **inconclusive** if a configuration the claim needs is missing.
+5. **holds** if every comparison's Holm-adjusted one-sided p is below ``ALPHA`` (0.025);
+6. **inconclusive** otherwise.
 
-Claims (a)-(c) are judged on their pooled difference; (d), "best of all",
-holds only if each of its comparisons holds and does not hold if any does not.
+Steps 3 and 5 are mirror images: a one-sided test at 2.5% rejects exactly when the two-sided 95%
+t interval lies above 0, so for a claim of one comparison "holds" is "its 95% interval is above 0"
+and "does not hold" is "its 95% interval is at or below 0"; with m comparisons Holm makes "holds"
+stricter than that.
 
-  (a) adversarial perturbation is stronger than random: random - adversarial,
-      over the six configurations;
-  (b) training with perturbation improves robustness: bsdqnrand, bsdqnadv and
-      their risk-averse variants minus bsdqn, under random and adversarial tests;
+Why every comparison and not their pooled per-seed mean: the claims say each pairing improves
+(e.g. (b): each of four perturbation-trained configs beats bsdqn under each of two tests), and a
+pooled mean can clear 0 with half its comparisons at or below it (docs/evaluation.md has a case). Holm keeps
+the m statements "comparison i clears" valid together at family-wise 2.5% (one-sided); for the verdict alone,
+requiring all m tests to reject is already a 2.5%-level (intersection-union) test, so Holm only makes
+"holds" harder. Step 3 uses each comparison's own uncorrected 95% interval: one comparison clearly
+against the claim refutes it, and a reproduction should err toward "does not hold", not "holds".
+
+Secondary, reported and never deciding: each comparison's 95% percentile paired bootstrap
+interval (:func:`rararl_jax.stats.bootstrap_interval`).
+
+Power, reported (``POWER_TEST``): for each comparison, the seeds for 80% power of its one-sided paired
+t test at alpha / m (Bonferroni, the strictest Holm step, so enough for Holm too), at the observed
+mean difference as the effect size and the observed spread (non-central t,
+:func:`rararl_jax.stats.seeds_for_all_greater`); for the claim, the seeds at which all m tests reject
+with probability >= 80% (Bonferroni bound ``1 - sum_i (1 - power_i)``). None where an observed mean
+is <= 0 (no number of seeds makes the claim likely to hold at that effect) or more than
+``stats.MAX_SEEDS_NEEDED`` would be needed.
+
+  (a) adversarial perturbation is stronger than random: random - adversarial, for each
+      configuration there is;
+  (b) training with perturbation improves robustness: bsdqnrand, bsdqnadv and their
+      risk-averse variants minus bsdqn, under random and adversarial tests;
   (c) the risk terms improve robustness: bsdqnrandriskaverse - bsdqnrand and
       bsdqnadvriskaverse - bsdqnadv, under random and adversarial tests;
-  (d) bsdqnadvriskaverse has the best catastrophe reward under adversarial
-      attack: bsdqnadvriskaverse minus each other configuration.
+  (d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack:
+      bsdqnadvriskaverse minus each other configuration.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -47,107 +72,125 @@ METHOD = "bsdqnadvriskaverse"
 HOLDS, FAILS, INCONCLUSIVE = "holds", "does not hold", "inconclusive"
 WINDOW = 3
 MIN_SEEDS = 5  # the fewest shared seeds a verdict other than inconclusive needs
+ALPHA = 0.025  # one-sided, family-wise per claim (Holm): the 95% interval's lower end for one comparison
+POWER_TEST = ("one-sided paired t test at alpha / m (Bonferroni), non-central t, "
+              "at the observed mean difference and spread")
 
 # A comparison: (better, better's condition, worse, worse's condition), claimed better > worse.
 Comparison = tuple[str, str, str, str]
 
 
-def verdict(diff: stats.Interval | None, min_seeds: int = MIN_SEEDS) -> str:
-    """holds / does not hold / inconclusive for an interval of a difference claimed positive."""
-    if diff is None or diff.n < max(2, min_seeds):
+def compare_family(diffs: Sequence[Sequence[float]], *, alpha: float = ALPHA, level: float = stats.LEVEL,
+                power: float = stats.POWER) -> list[dict[str, Any]]:
+    """The numbers :func:`decide` reads, for one claim's comparisons.
+
+    Args:
+      diffs: per comparison, its per-seed paired differences ``d_s`` ([n_i] each, n_i >= 1).
+      alpha: family-wise level of the Holm correction.
+      level: coverage of the t and bootstrap intervals.
+      power: the power the seed counts are for.
+
+    Returns:
+      Per comparison ``{"n", "mean", "sd" (ddof 1, NaN for one seed), "t" (Student-t Interval),
+      "p" (one-sided), "p_holm" (Holm-adjusted over ``diffs``), "bootstrap" (percentile Interval,
+      secondary), "seeds_for_power" (see the module docstring; None: not reachable)}``.
+    """
+    out = []
+    for d in diffs:
+        x = np.asarray(d, np.float64)
+        sd = float(x.std(ddof=1)) if x.size >= 2 else math.nan
+        out.append({"n": int(x.size), "mean": float(x.mean()), "sd": sd, "t": stats.t_interval(x, level),
+                    "p": stats.t_pvalue_greater(x), "bootstrap": stats.bootstrap_interval(x, level)})
+    adjusted = stats.holm({i: c["p"] for i, c in enumerate(out)})
+    per_test = alpha / max(1, len(out))
+    for i, c in enumerate(out):
+        c["p_holm"] = adjusted[i]
+        c["seeds_for_power"] = stats.seeds_for_all_greater([(c["mean"], c["sd"])], power, per_test)
+    return out
+
+
+def decide(tested: Sequence[Mapping[str, Any]], *, alpha: float = ALPHA, min_seeds: int = MIN_SEEDS,
+           complete: bool = True) -> str:
+    """The claims' one decision rule (steps 2-6 of the module docstring) on :func:`compare_family`'s numbers.
+
+    Args:
+      tested: the claim's comparisons (their ``n``, ``t`` and ``p_holm``); one comparison with its
+        family's ``p_holm`` gives that comparison's own verdict within the claim.
+      alpha: family-wise level.
+      min_seeds: the fewest shared seeds for a verdict other than inconclusive.
+      complete: False when a comparison the claim needs could not be made (a config is missing).
+
+    Returns:
+      ``HOLDS``, ``FAILS`` or ``INCONCLUSIVE``.
+    """
+    if not tested or min(c["n"] for c in tested) < max(2, min_seeds):
         return INCONCLUSIVE
-    if diff.lo > 0.0:
-        return HOLDS
-    if diff.hi <= 0.0:
+    if any(c["t"].hi <= 0.0 for c in tested):
         return FAILS
+    if complete and all(c["p_holm"] < alpha for c in tested):
+        return HOLDS
     return INCONCLUSIVE
 
 
-def _compare(values: Mapping[str, Mapping[str, Mapping[int, float]]], comp: Comparison,
-             level: float, min_seeds: int) -> dict[str, Any] | None:
-    """One comparison's numbers and verdict, or None when a side is missing."""
-    better, cond_b, worse, cond_w = comp
-    a, b = values.get(cond_b, {}).get(better), values.get(cond_w, {}).get(worse)
-    if not a or not b:
-        return None
-    diff = stats.paired_difference(a, b, level)
-    shared = sorted(set(a) & set(b))
-    v = verdict(diff, min_seeds)
-    return {"better": better, "better_condition": cond_b, "worse": worse, "worse_condition": cond_w,
-            "a": float(np.mean(list(a.values()))), "b": float(np.mean(list(b.values()))),
-            "diff": diff, "verdict": v,
-            "seeds_needed": stats.seeds_needed([a[k] - b[k] for k in shared], level) if v == INCONCLUSIVE else None}
+def fmt_p(p: float) -> str:
+    """A p-value for a report: three significant digits, below 0.0001 as ``< 0.0001``."""
+    return "< 0.0001" if p < 1e-4 else f"{p:.3g}"
+
+
+def _seeds(n: int | None) -> str:
+    return f"more than {stats.MAX_SEEDS_NEEDED}" if n is None else f"{n}"
 
 
 def _fmt(c: Mapping[str, Any]) -> str:
-    d = c["diff"]
-    if d is None:
-        return (f"{c['better']} ({c['better_condition']}) vs {c['worse']} ({c['worse_condition']}): "
-                "no shared seeds")
-    rng = f" [{d.lo:+.2f}, {d.hi:+.2f}]" if d.n >= 2 else " (one seed, no interval)"
-    return (f"{c['better']} ({c['better_condition']}) {c['a']:.2f} vs {c['worse']} ({c['worse_condition']}) "
-            f"{c['b']:.2f}: difference {d.mean:+.2f}{rng}, {c['verdict']}"
-            + (_power(c["seeds_needed"]) if c["verdict"] == INCONCLUSIVE and d.n >= 2 else ""))
+    """One comparison as evidence text."""
+    head = (f"{c['better']} ({c['better_condition']}) {c['a']:.2f} vs {c['worse']} ({c['worse_condition']}) "
+            f"{c['b']:.2f}: {c['mean']:+.2f}")
+    if c["n"] < 2:
+        return f"{head} (one seed, no interval; {c['verdict']})"
+    t, b = c["t"], c["bootstrap"]
+    return (f"{head}, t [{t.lo:+.2f}, {t.hi:+.2f}], Holm p {fmt_p(c['p_holm'])}, bootstrap [{b.lo:+.2f}, {b.hi:+.2f}], "
+            f"80% power: {_seeds(c['seeds_for_power'])} seeds ({c['verdict']})")
 
 
-def _power(needed: int | None) -> str:
-    """The power estimate of an inconclusive difference, as evidence text."""
-    if needed is None:
-        return f" (more than {stats.MAX_SEEDS_NEEDED} seeds would be needed to decide it)"
-    return f" (about {needed} seeds would decide it at this effect and spread)"
-
-
-def _pooled(values, comparisons: Sequence[Comparison], level: float,
-            min_seeds: int) -> tuple[stats.Interval | None, list, list, list]:
-    """(interval of the per-seed mean difference over the available comparisons, their results, missing,
-    the per-seed differences)."""
-    done, missing = [], []
-    for comp in comparisons:
-        r = _compare(values, comp, level, min_seeds)
-        if r is None:
-            missing.append(f"{comp[0]}/{comp[1]} or {comp[2]}/{comp[3]}")
-        else:
-            done.append(r)
-    if not done:
-        return None, done, missing, []
-    per_side = [(values[c["better_condition"]][c["better"]], values[c["worse_condition"]][c["worse"]])
-                for c in done]
-    shared = sorted(set.intersection(*(set(a) & set(b) for a, b in per_side)))
-    if not shared:
-        return None, done, missing, []
-    d = [float(np.mean([a[s] - b[s] for a, b in per_side])) for s in shared]
-    return stats.bootstrap_interval(d, level), done, missing, d
-
-
-def _claim(text: str, values, comparisons: Sequence[Comparison], level: float, min_seeds: int, *,
-           every: bool = False) -> dict[str, Any]:
-    pooled, done, missing, per_seed = _pooled(values, comparisons, level, min_seeds)
-    if missing and every:
-        v = INCONCLUSIVE if not any(c["verdict"] == FAILS for c in done) else FAILS
-    elif every:
-        verdicts = {c["verdict"] for c in done}
-        v = FAILS if FAILS in verdicts else HOLDS if verdicts == {HOLDS} else INCONCLUSIVE
-    else:
-        v = verdict(pooled, min_seeds) if not missing else INCONCLUSIVE
-    if v != INCONCLUSIVE:
-        needed = None
-    elif every:  # every comparison must hold: the one that needs the most seeds decides
-        counts = [c["seeds_needed"] for c in done if c["verdict"] == INCONCLUSIVE]
-        needed = None if not counts or None in counts else max(counts)
-    else:
-        needed = stats.seeds_needed(per_seed, level) if pooled is not None else None
+def _claim(text: str, values: Mapping[str, Mapping[str, Mapping[int, float]]], comparisons: Sequence[Comparison],
+           *, alpha: float, level: float, min_seeds: int) -> dict[str, Any]:
+    """One claim: its comparisons' numbers, the verdict of :func:`decide`, and the evidence text."""
+    done, diffs, missing = [], [], []
+    for better, cond_b, worse, cond_w in comparisons:
+        a, b = values.get(cond_b, {}).get(better), values.get(cond_w, {}).get(worse)
+        shared = sorted(s for s in set(a or {}) & set(b or {}) if math.isfinite(a[s]) and math.isfinite(b[s]))
+        if not shared:
+            missing.append(f"{better}/{cond_b} or {worse}/{cond_w}")
+            continue
+        done.append({"better": better, "better_condition": cond_b, "worse": worse, "worse_condition": cond_w,
+                     "a": float(np.mean([a[s] for s in shared])), "b": float(np.mean([b[s] for s in shared]))})
+        diffs.append([a[s] - b[s] for s in shared])
+    for c, numbers in zip(done, compare_family(diffs, alpha=alpha, level=level)):
+        c.update(numbers)
+        c["verdict"] = decide([c], alpha=alpha, min_seeds=min_seeds)
+    v = decide(done, alpha=alpha, min_seeds=min_seeds, complete=not missing)
+    m = len(done)
+    needed = stats.seeds_for_all_greater([(c["mean"], c["sd"]) for c in done], stats.POWER, alpha / max(1, m))
+    # the deciding comparison: the one furthest below 0 for "does not hold", else the weakest (largest Holm p)
+    key = (lambda c: c["t"].hi) if v == FAILS else (lambda c: -c["p_holm"])
+    deciding = min(done, key=key) if done else None
+    n = min((c["n"] for c in done), default=0)
     parts = []
-    if pooled is not None and not every:
-        rng = f" [{pooled.lo:+.2f}, {pooled.hi:+.2f}]" if pooled.n >= 2 else " (one seed, no interval)"
-        few = f" (fewer than {min_seeds} seeds: inconclusive)" if pooled.n < min_seeds else ""
-        parts.append(f"mean difference over {len(done)} comparisons {pooled.mean:+.2f}{rng}, "
-                     f"{pooled.n} seeds{few}" + (_power(needed) if v == INCONCLUSIVE and pooled.n >= 2 else ""))
+    if done:
+        few = f" (fewer than {min_seeds}: inconclusive)" if n < max(2, min_seeds) else ""
+        parts.append(f"{sum(c['p_holm'] < alpha for c in done)}/{m} comparisons clear Holm at {alpha:g}, "
+                     f"{sum(c['t'].hi <= 0 for c in done)} against the claim (t interval <= 0), "
+                     f"{n} shared seeds{few}, 80% power for all {m}: {_seeds(needed)} seeds")
     parts += [_fmt(c) for c in done] or ["needed configs missing"]
     if missing:
         parts.append("missing: " + ", ".join(missing))
-    return {"claim": text, "verdict": v, "holds": {HOLDS: True, FAILS: False}.get(v),
-            "evidence": "; ".join(parts), "difference": None if every else pooled, "comparisons": done,
-            "seeds_needed": needed}
+    label = None if deciding is None else (f"{deciding['better']} ({deciding['better_condition']}) vs "
+                                           f"{deciding['worse']} ({deciding['worse_condition']})")
+    return {"claim": text, "verdict": v, "holds": {HOLDS: True, FAILS: False}.get(v), "evidence": "; ".join(parts),
+            "comparisons": done, "missing": missing, "n": n, "alpha": alpha, "min_seeds": min_seeds,
+            "deciding": label, "interval": None if deciding is None else deciding["t"],
+            "bootstrap": None if deciding is None else deciding["bootstrap"],
+            "seeds_for_power": needed, "power_test": POWER_TEST}
 
 
 def claim_values(rows: Iterable[Mapping[str, Any]], window: int = WINDOW) -> dict[str, dict[str, dict[int, float]]]:
@@ -157,43 +200,50 @@ def claim_values(rows: Iterable[Mapping[str, Any]], window: int = WINDOW) -> dic
     return {c: window_values(rows, "catastrophe", c, window) for c in conditions}
 
 
+def claim_comparisons(values: Mapping[str, Mapping[str, Any]]) -> list[list[Comparison]]:
+    """The comparisons of claims (a)-(d); (a)'s over the configurations in ``values``."""
+    learned = [c for c in CONFIG_ORDER if any(c in by_cfg for by_cfg in values.values())]
+    return [[(cfg, "random", cfg, "adversarial") for cfg in learned],
+            [(cfg, cond, "bsdqn", cond) for cond in ("random", "adversarial") for cfg in PERTURB_TRAINED],
+            [(risk, cond, plain, cond) for risk, plain in RISK_PAIRS for cond in ("random", "adversarial")],
+            [(METHOD, "adversarial", cfg, "adversarial") for cfg in CONFIG_ORDER if cfg != METHOD]]
+
+
+CLAIM_TEXTS = (
+    "(a) Adversarial perturbation is stronger than random perturbation (catastrophe reward under random "
+    "minus under adversarial, for each of the six configs).",
+    "(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and their risk-averse variants "
+    "beat bsdqn under random and adversarial tests).",
+    "(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, bsdqnadvriskaverse > bsdqnadv "
+    "under random and adversarial tests).",
+    "(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack (it beats each other config).",
+)
+
+
 def summarize_claims(rows: Iterable[Mapping[str, Any]], *, window: int = WINDOW, level: float = stats.LEVEL,
-                     min_seeds: int = MIN_SEEDS) -> list[dict[str, Any]]:
-    """Check the paper's four claims (see the module docstring) on curve rows.
+                     alpha: float = ALPHA, min_seeds: int = MIN_SEEDS) -> list[dict[str, Any]]:
+    """Judge the paper's four claims by the rule of the module docstring, on curve rows.
 
     Args:
-      rows: curve rows of the six configurations (other rows, e.g. the
-        scripted reference, are ignored).
+      rows: curve rows of the six configurations (other rows, e.g. the scripted reference, are ignored).
       window: snapshots averaged per seed (the last ``window``).
-      level: interval coverage.
+      level: coverage of the t intervals (the rule's step 3) and of the bootstrap intervals.
+      alpha: family-wise level of each claim's Holm correction.
       min_seeds: the fewest shared seeds for a verdict other than inconclusive.
 
     Returns:
-      Four dicts ``{"claim", "verdict" (holds | does not hold | inconclusive),
-      "holds" (True | False | None), "evidence" (the numbers), "difference"
-      (the pooled Interval, or None), "comparisons" (each comparison's means,
-      difference Interval, verdict and seeds_needed), "seeds_needed" (for an
-      inconclusive claim, :func:`rararl_jax.stats.seeds_needed` of its per-seed
-      differences: the seeds its interval would need to exclude 0 at the observed
-      effect and spread; None when decided, or when no number of seeds up to
-      ``stats.MAX_SEEDS_NEEDED`` would do)}``.
+      Four dicts ``{"claim", "verdict" (holds | does not hold | inconclusive), "holds" (True | False |
+      None), "evidence" (text), "comparisons", "missing", "n" (fewest shared seeds), "alpha",
+      "min_seeds", "deciding" (the comparison that decided: furthest below 0 for "does not hold", else
+      the largest Holm p), "interval" / "bootstrap" (its t / bootstrap Interval), "seeds_for_power"
+      (seeds for 80% power that all comparisons clear), "power_test"}``; each comparison is
+      ``{"better", "better_condition", "worse", "worse_condition", "a", "b" (seed means), "verdict"}``
+      plus :func:`compare_family`'s numbers.
     """
     values = claim_values(rows, window)
-    learned = [c for c in CONFIG_ORDER if any(c in by_cfg for by_cfg in values.values())]
-    comps_a = [(cfg, "random", cfg, "adversarial") for cfg in learned]
-    comps_b = [(cfg, cond, "bsdqn", cond) for cond in ("random", "adversarial") for cfg in PERTURB_TRAINED]
-    comps_c = [(risk, cond, plain, cond) for risk, plain in RISK_PAIRS for cond in ("random", "adversarial")]
-    comps_d = [(METHOD, "adversarial", cfg, "adversarial") for cfg in CONFIG_ORDER if cfg != METHOD]
-    return [
-        _claim("(a) Adversarial perturbation is stronger than random perturbation (catastrophe reward "
-               "under random minus under adversarial, over the six configs).", values, comps_a, level, min_seeds),
-        _claim("(b) Training with perturbation improves robustness (bsdqnrand, bsdqnadv and their "
-               "risk-averse variants beat bsdqn under random and adversarial tests).", values, comps_b, level, min_seeds),
-        _claim("(c) The risk terms improve robustness (bsdqnrandriskaverse > bsdqnrand, bsdqnadvriskaverse "
-               "> bsdqnadv under random and adversarial tests).", values, comps_c, level, min_seeds),
-        _claim("(d) bsdqnadvriskaverse has the best catastrophe reward under adversarial attack "
-               "(it beats each other config).", values, comps_d, level, min_seeds, every=True),
-    ]
+    return [_claim(text, values, comps, alpha=alpha, level=level, min_seeds=min_seeds)
+            for text, comps in zip(CLAIM_TEXTS, claim_comparisons(values))]
 
 
-__all__ = ["FAILS", "HOLDS", "INCONCLUSIVE", "claim_values", "summarize_claims", "verdict"]
+__all__ = ["ALPHA", "CLAIM_TEXTS", "FAILS", "HOLDS", "INCONCLUSIVE", "MIN_SEEDS", "POWER_TEST", "claim_comparisons",
+           "claim_values", "decide", "fmt_p", "summarize_claims", "compare_family"]

@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from rararl_jax import power, report, stats
+from rararl_jax.claims import ALPHA, fmt_p
+from rararl_jax.mdtable import markdown_table
 from rararl_jax.names import CONDITION_LABELS, ordered_configs
 from rararl_jax.rows import is_finite, json_default
 
@@ -112,9 +114,12 @@ def write_index(
     meta = dict(meta)
     scale, seeds = meta.get("scale", "unknown"), meta.get("seeds", "unknown")
     lines = ["# RARARL reproduction report", ""]
+    note = scale_note(meta)
+    if note:
+        lines += [f"> **{note}**", ""]
     metadata = _metadata_lines(meta)  # pops date, machine, wall time and notes
     lines += [_run_line({"scale": scale, "seeds": seeds, **meta}) + ".", ""]
-    lines += _claims_lines(claims)
+    lines += _claims_lines(claims, meta)
     lines += _table_lines(table, powered, descriptions, scale, seeds)
     if pages:
         lines += ["## More", ""]
@@ -149,17 +154,108 @@ def _metadata_lines(meta: dict) -> list[str]:
     return lines
 
 
-def _claims_lines(claims: Sequence[Mapping[str, Any]]) -> list[str]:
-    lines = ["## Claims", ""]
-    if claims and "verdict" in claims[0]:
-        lines += [f"Each seed's catastrophe reward averaged over its last {power.WINDOW} snapshots; "
-                  "differences paired over seeds with 95% bootstrap intervals; **holds** when the whole "
-                  "interval is above 0, **does not hold** when none of it is, else (or with fewer than 5 "
-                  "seeds) **inconclusive** (rules: `rararl_jax/claims.py`, docs/evaluation.md).", ""]
+PAPER_SCALES = ("paper", "paper_state")  # the scales at the paper's step counts
+PAPER_TOTAL_STEPS = 1_500_000  # train.total_steps of configs/scales/paper*.yaml (the paper's)
+RULE_TEXT = (
+    "Each seed's catastrophe reward averaged over its last {window} snapshots; a comparison is the per-seed "
+    "paired difference, tested one-sided (difference > 0) by the paired t test, Holm-corrected across the "
+    "claim's comparisons. A claim **holds** when every comparison's Holm-adjusted p is below {alpha:g}, **does "
+    "not hold** when some comparison's 95% t interval lies at or below 0, else (and with fewer than {min_seeds} "
+    "shared seeds, or with a config missing) **inconclusive**. Bootstrap intervals are secondary: reported, not "
+    "deciding. Seeds for 80% power: {power_test}. Rule: `rararl_jax/claims.py`, docs/evaluation.md."
+)
+
+
+def _rule_text(claims: Sequence[Mapping[str, Any]]) -> str:
+    """:data:`RULE_TEXT` with the numbers the claims were judged with."""
+    c = claims[0]
+    return RULE_TEXT.format(window=power.WINDOW, alpha=c.get("alpha", ALPHA), min_seeds=c.get("min_seeds", 5),
+                            power_test=c["power_test"])
+
+
+def scale_note(meta: Mapping[str, Any]) -> str:
+    """The sentence a report below the paper's step counts opens with; "" at ``paper`` / ``paper_state``.
+
+    Below: a scale other than :data:`PAPER_SCALES` (or none recorded), or fewer env steps per run
+    (``meta["total_steps"]``, e.g. after ``--set``) than :data:`PAPER_TOTAL_STEPS`.
+    """
+    scale, steps = meta.get("scale", "unknown"), meta.get("total_steps")
+    short = isinstance(steps, (int, float)) and steps < PAPER_TOTAL_STEPS
+    if scale in PAPER_SCALES and not short:
+        return ""
+    runs = f"{steps:,} env steps per run" if isinstance(steps, (int, float)) else "step counts not recorded"
+    return (f"Scale `{scale}` is below the paper's step counts ({runs}; the paper's: {PAPER_TOTAL_STEPS:,}): "
+            "these verdicts are about this scale; the claims are tested at `paper_state`.")
+
+
+def _verdict(c: Mapping[str, Any], meta: Mapping[str, Any]) -> str:
+    """The verdict in bold, and beside it the scale when it is below the paper's."""
+    word = f"**{_holds_word(c)}**"
+    return word + (f" (at scale `{meta.get('scale', 'unknown')}`, below the paper's)" if scale_note(meta) else "")
+
+
+def _new_rule(c: Mapping[str, Any]) -> bool:
+    """Whether a claim was judged by the t / Holm rule (results written before it carry no ``p_holm``)."""
+    return "power_test" in c
+
+
+def _lohi(iv: Any) -> str:
+    """``[lo, hi]`` of an Interval, or of its dict form in results.json."""
+    lo, hi = (iv["lo"], iv["hi"]) if isinstance(iv, Mapping) else (iv.lo, iv.hi)
+    return f"[{lo:+.2f}, {hi:+.2f}]"
+
+
+def _n_seeds(n: int | None) -> str:
+    return f"> {stats.MAX_SEEDS_NEEDED}" if n is None else str(n)
+
+
+def claims_table(claims: Sequence[Mapping[str, Any]]) -> list[str]:
+    """Every comparison of every claim (t / Holm rule) as markdown table lines; [] if there is none."""
+    head = ["claim", "comparison (A vs B)", "seeds", "A - B", "95% t interval", "Holm p (one-sided)",
+            "bootstrap 95% (secondary)", "seeds for 80% power", "result"]
+    body = []
     for c in claims:
-        lines.append(f"- **{_holds_word(c)}** — {c['claim']}  ")
-        lines.append(f"  Evidence: {c['evidence']}")
-    return lines + [""]
+        if not _new_rule(c):
+            continue
+        tag = c["claim"].split(" ", 1)[0]
+        for x in c.get("comparisons") or []:
+            one = x["n"] < 2
+            body.append([tag, f"{x['better']} ({x['better_condition']}) vs {x['worse']} ({x['worse_condition']})",
+                         x["n"], f"{x['mean']:+.2f}", "one seed" if one else _lohi(x["t"]),
+                         fmt_p(x['p_holm']), "one seed" if one else _lohi(x["bootstrap"]),
+                         _n_seeds(x["seeds_for_power"]), x["verdict"]])
+    return markdown_table(head, body, "llrrrrrrl") if body else []
+
+
+def _short_claim(c: Mapping[str, Any]) -> str:
+    """A claim's numbers in one parenthesis: its deciding comparison and the seeds for 80% power."""
+    if not _new_rule(c):
+        return "judged by the older pooled-bootstrap rule: rerun reproduce"
+    comps = c.get("comparisons") or []
+    if not comps:
+        return "needed configs missing"
+    m = len(comps)
+    cleared = sum(x["p_holm"] < c.get("alpha", ALPHA) for x in comps)
+    out = f"{cleared}/{m} comparisons clear Holm at {c.get('alpha', 0.05):g}, {c['n']} seeds"
+    iv = c.get("interval")
+    if c.get("deciding") and iv is not None and c["n"] >= 2:
+        d = next((x for x in comps if c["deciding"] == f"{x['better']} ({x['better_condition']}) vs "
+                  f"{x['worse']} ({x['worse_condition']})"), None)
+        numbers = f" {d['mean']:+.2f}, t {_lohi(iv)}, Holm p {fmt_p(d['p_holm'])}," if d else f", t {_lohi(iv)},"
+        word = "against the claim" if c.get("verdict") == "does not hold" else "weakest"
+        out += f"; {word}: {c['deciding']}{numbers} bootstrap {_lohi(c['bootstrap'])}"
+    return out + f"; 80% power for all {m}: {_n_seeds(c.get('seeds_for_power'))} seeds"
+
+
+def _claims_lines(claims: Sequence[Mapping[str, Any]], meta: Mapping[str, Any]) -> list[str]:
+    lines = ["## Claims", ""]
+    if claims and all(_new_rule(c) for c in claims):
+        lines += [_rule_text(claims), ""]
+    for c in claims:
+        lines.append(f"- {_verdict(c, meta)} — {c['claim']}  ")
+        lines.append(f"  {_short_claim(c)}" if _new_rule(c) else f"  Evidence: {c['evidence']}")
+    table = claims_table(claims)
+    return lines + ([""] + table if table else []) + [""]
 
 
 def _table_lines(table, powered, descriptions, scale, seeds) -> list[str]:
@@ -181,25 +277,6 @@ def _table_lines(table, powered, descriptions, scale, seeds) -> list[str]:
     return lines
 
 
-def _short_claim(c: Mapping[str, Any]) -> str:
-    d = c.get("difference")
-    if d:
-        rng = f" [{d['lo']:+.2f}, {d['hi']:+.2f}]" if d["n"] >= 2 else ""
-        return f"mean difference {d['mean']:+.2f}{rng} over {d['n']} seeds" + _power_note(c)
-    comps = c.get("comparisons") or []
-    held = sum(x["verdict"] == "holds" for x in comps)
-    return (f"{held}/{len(comps)} comparisons hold" + _power_note(c)) if comps else c.get("evidence", "")
-
-
-def _power_note(c: Mapping[str, Any]) -> str:
-    """An inconclusive claim's power estimate (results written before it existed have none)."""
-    if c.get("verdict") != "inconclusive" or "seeds_needed" not in c:
-        return ""
-    n = c["seeds_needed"]
-    return (f"; more than {stats.MAX_SEEDS_NEEDED} seeds would be needed" if n is None
-            else f"; about {n} seeds would decide it")
-
-
 def readme_section(results_dir: str | os.PathLike, link: str = "docs/results") -> str:
     """The README's Results section (without its heading) from a results folder's ``results.json``.
 
@@ -210,15 +287,19 @@ def readme_section(results_dir: str | os.PathLike, link: str = "docs/results") -
     data = json.loads((Path(results_dir) / "results.json").read_text())
     meta = data["meta"]
     wall = meta.get("wall_time_s")
-    lines = [README_MARK, "",
+    note = scale_note(meta)
+    lines = [README_MARK, ""] + ([f"> **{note}**", ""] if note else []) + [
              f"`python -m rararl_jax.reproduce --scale {meta.get('scale', '?')} --seeds {meta.get('seeds', '?')}` "
              f"({meta.get('date', '?')}, commit `{meta.get('commit', '?')}`) took "
              f"{_fmt_wall(wall) if wall is not None else '?'} with training on {meta.get('machine', '?')}: "
              f"{_run_line(meta)}.", ""]
-    lines += ["**The paper's claims** (each seed's catastrophe reward over its last three snapshots, "
-              "95% paired bootstrap intervals over seeds):", ""]
-    for c in data["claims"]:
-        lines.append(f"- **{_holds_word(c)}**: {c['claim']} ({_short_claim(c)})")
+    claims = data["claims"]
+    new = claims and all(_new_rule(c) for c in claims)
+    lines += ["**The paper's claims.**" + (" " + _rule_text(claims) if new else ""), ""]
+    for c in claims:
+        lines.append(f"- {_verdict(c, meta)}: {c['claim']} ({_short_claim(c)})")
+    table = claims_table(claims)
+    lines += ["", "Every comparison:", ""] + table if table else []
     lines += ["", "**Table 1, powered**: catastrophe reward per episode, mean of the last three snapshots, "
               "seed mean [95% interval over seeds] · share of episodes with a crash; higher is better. "
               "Columns: " + "; ".join(f"{CONDITION_LABELS.get(k, k)}: {v}"
@@ -256,7 +337,8 @@ def update_readme(readme: str | os.PathLike, results_dir: str | os.PathLike, lin
     return str(path)
 
 
-__all__ = ["README_MARK", "readme_section", "update_readme", "write_index", "write_results_json"]
+__all__ = ["PAPER_SCALES", "PAPER_TOTAL_STEPS", "README_MARK", "RULE_TEXT", "claims_table", "readme_section",
+           "scale_note", "update_readme", "write_index", "write_results_json"]
 
 if __name__ == "__main__":  # ``python -m rararl_jax.results``: the CLI is rararl_jax.results_cli
     from rararl_jax.cliutil import exit_with

@@ -209,7 +209,8 @@ def spearman_p(a: Sequence[float], b: Sequence[float]) -> float:
 __all__ = ["EXACT_MAX_N", "EXACT_PERMUTATIONS_MAX_N", "Interval", "LEVEL", "MAX_SEEDS_NEEDED", "PERMUTATIONS",
            "POWER", "all_power", "average_ranks", "bootstrap_interval", "bootstrap_means", "holm",
            "paired_difference", "paired_t", "seeds_for_all", "seeds_for_power", "seeds_needed", "spearman",
-           "spearman_p", "t_interval", "t_power", "t_pvalue"]
+           "spearman_p", "t_interval", "t_power", "t_power_greater", "t_pvalue", "t_pvalue_greater",
+           "seeds_for_all_greater"]
 
 
 def t_interval(values: Sequence[float], level: float = LEVEL) -> Interval:
@@ -323,3 +324,58 @@ def seeds_for_power(effect: float, sd: float, power: float = POWER, alpha: float
     or more than ``max_seeds``. (E.g. effect = sd, alpha = 0.05: 10 seeds, power 0.80.)
     """
     return seeds_for_all([(effect, sd)], power, alpha, max_seeds)
+
+
+# --------------------------------------------------------------------------- one-sided: mean > 0
+
+
+def t_pvalue_greater(values: Sequence[float]) -> float:
+    """One-sided p of the one-sample t test of H0: mean <= 0 against mean > 0; NaNs left out.
+
+    ``P(T_{n-1} >= t)`` with ``t = mean sqrt(n) / sd``. Fewer than two values: 1.0 (no evidence).
+    Zero spread (``sd <= 1e-12 |mean|``, i.e. equal up to rounding): 0.0 if the mean is above 0, else 1.0.
+    """
+    from scipy import stats as sps
+
+    x = np.asarray([v for v in values if not math.isnan(v)], np.float64)
+    if x.size < 2:
+        return 1.0
+    if x.std(ddof=1) <= 1e-12 * abs(x.mean()):  # no spread (up to rounding)
+        return 0.0 if x.mean() > 0.0 else 1.0
+    return float(sps.ttest_1samp(x, 0.0, alternative="greater").pvalue)
+
+
+def t_power_greater(n: int | np.ndarray, effect: float, sd: float,
+                    alpha: float = 1.0 - LEVEL) -> float | np.ndarray:
+    """Power of the one-sided one-sample t test (:func:`t_pvalue_greater`) at level ``alpha``.
+
+    Non-central t: ``P(T > t_{1 - alpha, n - 1})``, T ~ nct(n - 1, effect sqrt(n) / sd). ``sd == 0``:
+    1 where ``effect > 0``, else 0 (the test is then certain). ``n`` may be an array (n >= 2).
+    """
+    from scipy import stats as sps
+
+    n_arr = np.asarray(n, np.float64)
+    if sd == 0.0:
+        out = np.full(n_arr.shape, 1.0 if effect > 0.0 else 0.0)
+    else:
+        df = n_arr - 1.0
+        nc = np.clip(effect * np.sqrt(n_arr) / sd, -1e6, 1e6)  # nct is NaN for |nc| ~ 1e16 (sd ~ rounding)
+        out = sps.nct.sf(sps.t.ppf(1.0 - alpha, df), df, nc)
+    return float(out) if np.ndim(n) == 0 else out
+
+
+def seeds_for_all_greater(effects_sds: Sequence[tuple[float, float]], power: float = POWER,
+                          alpha: float = 1.0 - LEVEL, max_seeds: int = MAX_SEEDS_NEEDED) -> int | None:
+    """The smallest n >= 2 at which every one of several one-sided t tests (each at ``alpha``) rejects
+    with probability >= ``power``, by Bonferroni's bound ``1 - sum_i (1 - power_i)``
+    (:func:`t_power_greater`; one test: its own power).
+
+    ``effects_sds``: ``(true mean, per-seed sd)`` per test. None if a mean is <= 0 or NaN, an sd is
+    NaN, or no n up to ``max_seeds`` does.
+    """
+    if not effects_sds or any(not (math.isfinite(e) and math.isfinite(s)) or e <= 0.0 for e, s in effects_sds):
+        return None
+    n = np.arange(2, max_seeds + 1)
+    miss = sum(1.0 - np.atleast_1d(t_power_greater(n, e, s, alpha)) for e, s in effects_sds)
+    ok = np.flatnonzero(1.0 - miss >= power)
+    return int(n[ok[0]]) if ok.size else None
