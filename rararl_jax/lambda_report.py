@@ -27,7 +27,8 @@ from rararl_jax import evaluate as ev
 from rararl_jax import readings, stats
 from rararl_jax.readings import READINGS, WINDOW, per_seed
 from rararl_jax.stats import holm  # re-exported: the one implementation is stats.holm
-from rararl_jax.lambda_sweep import ADV_CONFIG, run_name
+from rararl_jax.names import SWEEP_ADV_CONFIG as ADV_CONFIG
+from rararl_jax.names import sweep_run_name as run_name
 from rararl_jax.mdtable import markdown_table
 from rararl_jax.rundir import RunDir, read_metrics
 

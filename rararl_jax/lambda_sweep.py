@@ -29,15 +29,12 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-RAND_CONFIG = "bsdqnrandriskaverse"
-ADV_CONFIG = "bsdqnadvriskaverse"
+from rararl_jax.names import SWEEP_ADV_CONFIG as ADV_CONFIG
+from rararl_jax.names import SWEEP_RAND_CONFIG as RAND_CONFIG
+from rararl_jax.names import sweep_run_name as run_name
+
 RAND_LAMBDAS = (0.0, 0.03, 0.1, 0.3, 1.0, 3.0)
 ADV_LAMBDAS = (0.0, 0.1, 1.0)
-
-
-def run_name(config: str, lam: float) -> str:
-    """The run folder of ``config`` at ``lam`` (``bsdqnrandriskaverse-lam0.03``)."""
-    return f"{config}-lam{lam:g}"
 
 
 def plan(rand_lambdas: Sequence[float] = RAND_LAMBDAS,

@@ -63,5 +63,17 @@ def row_label(config: str) -> str:
     return ROW_LABELS.get(config, config)
 
 
-__all__ = ["CONDITION_LABELS", "CONDITION_ORDER", "CONFIG_COLORS", "CONFIG_ORDER", "METRICS", "METRIC_LABELS",
-           "PAPER_CONDITIONS", "REFERENCE_ROW", "ROW_LABELS", "ordered_conditions", "ordered_configs", "row_label"]
+# The lambda sweep's configs and run folders (rararl_jax.lambda_sweep trains them, rararl_jax.lambda_report
+# reads them): the risk-averse config of each perturbation, one run per lambda.
+SWEEP_RAND_CONFIG = "bsdqnrandriskaverse"
+SWEEP_ADV_CONFIG = "bsdqnadvriskaverse"
+
+
+def sweep_run_name(config: str, lam: float) -> str:
+    """The lambda sweep's run folder of ``config`` at ``lam`` (``bsdqnrandriskaverse-lam0.03``)."""
+    return f"{config}-lam{lam:g}"
+
+
+__all__ = ["CONDITION_LABELS", "CONDITION_ORDER", "CONFIG_COLORS", "CONFIG_ORDER", "METRICS",
+           "METRIC_LABELS", "PAPER_CONDITIONS", "REFERENCE_ROW", "ROW_LABELS", "SWEEP_ADV_CONFIG",
+           "SWEEP_RAND_CONFIG", "ordered_conditions", "ordered_configs", "row_label", "sweep_run_name"]
