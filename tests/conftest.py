@@ -11,6 +11,35 @@ import pytest
 from rararl_jax.config import CONFIG_NAMES, REFERENCE_CONFIGS
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _signal_at_chunk(args, out, sig, chunk: int = 2, timeout: float = 300.0):
+    """Start ``python -m rararl_jax.train ARGS --out OUT``, send ``sig`` once it prints chunk ``chunk``;
+    returns (exit status, everything it printed)."""
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-u", "-m", "rararl_jax.train", *args, "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines, deadline = [], time.time() + timeout
+    for line in proc.stdout:
+        lines.append(line)
+        if f"chunk {chunk}/" in line:
+            proc.send_signal(sig)
+            break
+        assert time.time() < deadline, "".join(lines)
+    rest = proc.communicate(timeout=timeout)[0]
+    return proc.returncode, "".join(lines) + rest
+
+
+@pytest.fixture
+def signal_at_chunk():
+    """:func:`_signal_at_chunk`: a training subprocess interrupted by a signal at a chunk."""
+    return _signal_at_chunk
+
+
 @pytest.fixture(scope="session")
 def smoke_results(tmp_path_factory):
     """A results folder whose runs/NAME holds every config, and the reference advscripted,

@@ -132,12 +132,16 @@ def test_reproduce_writes_every_file(smoke_results):
 @pytest.mark.slow
 def test_meta_records_the_commit_the_reproduction_started_from(smoke_results, monkeypatch):
     """A long reproduction outlives commits: meta.json names the checkout it ran, and notes a move."""
+    from rararl_jax import provenance
+
     heads = itertools.chain(["aaaa"], itertools.repeat("bbbb"))
-    monkeypatch.setattr(rp, "commit", lambda: next(heads))
+    monkeypatch.setattr(rp, "commit", lambda: next(heads))  # where reproduce reads the commit it starts from
+    monkeypatch.setattr(provenance, "commit", lambda: next(heads))  # where provenance.moved looks again
     rp.reproduce("smoke", 1, smoke_results, log=lambda line: None)
     meta = json.loads((smoke_results / "meta.json").read_text())
     assert meta["commit"] == "aaaa"
     assert "the checkout moved to bbbb while this reproduction ran" in meta["notes"]
+
 
 def test_a_reproduction_folder_of_another_scale_is_refused(smoke_results, tmp_path):
     """(More seeds than a folder holds are added to it, not refused: tests/test_reproduce_seeds.py.)"""

@@ -57,22 +57,13 @@ def test_a_chunk_that_outlasts_the_grace_time_is_abandoned_with_status_143():
 
 
 @pytest.mark.slow
-def test_sigterm_saves_a_checkpoint_exits_143_and_the_run_resumes_bit_for_bit(tmp_path):
+def test_sigterm_saves_a_checkpoint_exits_143_and_the_run_resumes_bit_for_bit(tmp_path, signal_at_chunk):
     from rararl_jax.cli import train_main
 
     args = ["--config", "bsdqnadv", "--scale", "smoke", "--set", "train.total_steps=64000"]
     out = tmp_path / "terminated"
-    proc = subprocess.Popen([sys.executable, "-u", "-m", "rararl_jax.train", *args, "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines, deadline = [], time.time() + 300
-    for line in proc.stdout:
-        lines.append(line)
-        if "chunk 2/" in line:
-            proc.send_signal(signal.SIGTERM)
-            break
-        assert time.time() < deadline, "".join(lines)
-    text = "".join(lines) + proc.communicate(timeout=300)[0]
-    assert proc.returncode == 143, text
+    status, text = signal_at_chunk(args, out, signal.SIGTERM)
+    assert status == 143, text
     assert "SIGTERM: finishing this chunk" in text and "stopped at chunk" in text and "Traceback" not in text
     done = len(read_metrics(out))
     assert RunDir(out).checkpoint_steps()[-1] == read_metrics(out)[-1]["step"]

@@ -317,27 +317,13 @@ def test_checkpoint_every_skips_chunks_but_keeps_the_last(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path):
+def test_ctrl_c_saves_a_checkpoint_and_the_run_resumes(tmp_path, signal_at_chunk):
     import signal
-    import time
 
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "rararl_jax.train", "--config", "bsdqn", "--scale", "smoke",
-         "--set", "train.total_steps=64000", "--out", str(out)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    lines = []
-    deadline = time.time() + 300
-    for line in proc.stdout:
-        lines.append(line)
-        if "chunk 2/" in line:
-            proc.send_signal(signal.SIGINT)
-            break
-        assert time.time() < deadline, "".join(lines)
-    rest, _ = proc.communicate(timeout=300)
-    text = "".join(lines) + rest
-    assert proc.returncode == 130, text
+    status, text = signal_at_chunk(["--config", "bsdqn", "--scale", "smoke", "--set", "train.total_steps=64000"],
+                                   out, signal.SIGINT)
+    assert status == 130, text
     assert "stopped at chunk" in text and "Traceback" not in text
     done = len(read_metrics(out))
     assert done >= 2
