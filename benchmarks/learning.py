@@ -137,10 +137,10 @@ def main() -> int:
     lines.append("")
     lines.append("Evaluation curve (no perturbation), per snapshot:")
     lines.append("")
-    lines.append("| step | total progress | catastrophe |")
-    lines.append("|---|---|---|")
+    lines.append("| step | total progress | catastrophe | episodes with a catastrophe |")
+    lines.append("|---|---|---|---|")
     for r in none:
-        lines.append(f"| {r['step']:,} | {r['total_progress']:.1f} | {r['catastrophe']:.2f} |")
+        lines.append(f"| {r['step']:,} | {r['total_progress']:.1f} | {r['catastrophe']:.2f} | {r['crashed']:.0%} |")
     tag = args.mode if config.scale in ("cpu", "paper") else config.scale
     doc = Path(args.doc or f"docs/learning_{tag}.md")
     fig = doc.parent / "img" / f"learning_{tag}_{config.name}.png"
