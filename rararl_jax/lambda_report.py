@@ -289,8 +289,10 @@ def write_page(out: Path, rows: Sequence[Mapping[str, Any]], table: Mapping, tra
     lines += ["", "## Both test-time readings", "",
               "The same snapshots evaluated on the head mean alone (the paper's reading, the default) and with "
               "the risk term (`eval.risk_term_at_test: true`); catastrophe reward per episode, mean over seeds, "
-              "and the paired difference (with term − head mean) [95% t-interval]. At λ = 0 both are the same "
-              "program's actions.", ""]
+              "and the paired difference (with term − head mean) [95% t-interval]. The reading applies to every "
+              "learned agent in the episode: at λ = 0 the protagonist acts the same under both, but under "
+              "`adversarial` the fixed adversary (trained at its own λ) reads its values with or without its term, "
+              "so that row can differ.", ""]
     lines += readings.readings_markdown(rows, conditions=CONDITIONS) + [""]
     page.write_text("\n".join(lines))
     return page
