@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -271,7 +272,7 @@ def write_page(out: Path, rows: Sequence[Mapping[str, Any]], table: Mapping, tra
              "seeds [95% t-interval], with the two-sided t-test's p after Holm's correction over the config's "
              f"{len(CONDITIONS)} conditions × λ values (per metric). Exploratory: nothing here was planned "
              "beyond the sweep's own design.", "", "## The answer (head-mean reading, catastrophe reward)", ""]
-    lines += answers(table) + ["", f"![risk lambda]({figure.name if figure.parent == page.parent else figure})", ""]
+    lines += answers(table) + ["", f"![risk lambda]({Path(os.path.relpath(figure, page.parent)).as_posix()})", ""]
     for name, by_lam in table.items():
         lines += [f"## {name}", "", "Catastrophe reward per episode (higher is better):", ""]
         lines += _table_lines(by_lam, False, "catastrophe", 2)
