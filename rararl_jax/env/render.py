@@ -164,9 +164,8 @@ class Renderer:
         self.grid_shape = grid.shape
         bins = 1 << _ARC_BITS
         arc_bin = np.minimum((arc * (bins / float(track.length))).astype(np.int64), bins - 1)
-        #: Arc length (m) at the centre of each of the cells' arc bins, where the damp shade is evaluated.
-        self.arc_centres = (np.arange(bins) + 0.5) * (float(track.length) / bins)
-        self._arc_centres = jnp.asarray(self.arc_centres, jnp.float32)
+        #: Arc length (m) per arc bin: the damp shade is evaluated at a cell's bin centre.
+        self._arc_per_bin = np.float32(float(track.length) / bins)
         self._cells = jnp.asarray((grid.reshape(-1) | (arc_bin.reshape(-1) << 4)).astype(np.uint16))  # [GY * GX]
         self._origin = jnp.asarray(origin, jnp.float32)
         self._inv_cell = np.float32(1.0 / cell)
@@ -254,11 +253,11 @@ class Renderer:
         cls = cell & 15
         if grip_loss is None:
             return cls
-        # The shade per arc bin (1024 a lap), then one small gather per pixel: the
-        # profile is evaluated 1024 times a frame, not once per pixel (4x cheaper).
-        level = jnp.clip(jnp.round(grip_loss(self._arc_centres) / DAMP_STEP), 0, DAMP_LEVELS).astype(jnp.int32)
-        shift = jnp.where(level > 0, self._damp_idx + len(_ROAD) * level, 0)  # [bins] row of class 0's shade
-        return cls + jnp.where(cls <= DASH, shift.at[cell >> 4].get(mode="promise_in_bounds"), 0)
+        # The profile per pixel at its cell's arc bin centre: elementwise, no per-env table gather
+        # (a [N, bins] shade table gathered per pixel cost 3x the dry frame on XLA:CPU; this 1.6x).
+        arc = ((cell >> 4).astype(jnp.float32) + 0.5) * self._arc_per_bin
+        level = jnp.clip(jnp.round(grip_loss(arc) / DAMP_STEP), 0, DAMP_LEVELS).astype(jnp.int32)
+        return jnp.where((cls <= DASH) & (level > 0), self._damp_idx + len(_ROAD) * level + cls, cls)
 
     def first_person_index(self, xy, heading, grip_loss=None):
         """Colour-table rows of the first-person view of a car at pose (xy [2], heading).
