@@ -58,15 +58,6 @@ def evaluate_sweep(out: Path, points: Sequence[tuple[str, float]], adversary: An
                                       cache=out / "eval", log=log)
 
 
-def _p_value(diffs: Sequence[float]) -> float:
-    from scipy import stats as sps
-
-    x = np.asarray([d for d in diffs if not math.isnan(d)], np.float64)
-    if x.size < 2 or x.std(ddof=1) == 0:
-        return 1.0 if x.size < 2 or np.all(x == 0) else 0.0
-    return float(sps.ttest_1samp(x, 0.0).pvalue)
-
-
 def summarize(rows: Sequence[Mapping[str, Any]], points: Sequence[tuple[str, float]]) -> dict:
     """``{config: {lambda: {reading: {condition: cell}}}}``; a cell holds, per metric, the t-interval
     over seeds, the per-seed values and, against lambda = 0, the paired t-interval, p and Holm's p."""
@@ -88,7 +79,7 @@ def summarize(rows: Sequence[Mapping[str, Any]], points: Sequence[tuple[str, flo
                         iv = stats.paired_t(seeds, ref)
                         shared = [s for s in seeds if s in ref]
                         entry["diff"] = iv
-                        entry["p"] = _p_value([seeds[s] - ref[s] for s in shared]) if iv else None
+                        entry["p"] = stats.t_pvalue([seeds[s] - ref[s] for s in shared]) if iv else None
                     cell[key] = entry
                 table.setdefault(name, {}).setdefault(lam, {}).setdefault(reading, {})[cond] = cell
     for name, by_lam in table.items():  # Holm over every (lambda, condition) of a config, per metric and reading

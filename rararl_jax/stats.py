@@ -24,9 +24,11 @@ configurations needs.
 * :func:`holm`: Holm's step-down adjusted p-values, within a claim made of several comparisons.
 * :func:`t_power`, :func:`seeds_for_power`, :func:`all_power`, :func:`seeds_for_all`: the power of
   the two-sided one-sample t test from the **non-central t** distribution (exact for normally
-  distributed per-seed differences, no normal approximation), and the seeds it needs for a power.
+  distributed per-seed differences, no normal approximation), and the seeds it needs for a power;
+  :func:`t_pvalue_greater`, :func:`t_power_greater`, :func:`seeds_for_all_greater` the same for the
+  one-sided test the claims use.
 * :func:`seeds_needed`: the older estimate, the n at which a t interval would just exclude 0 at the
-  observed effect (about 50% power); kept for its callers, the claims use :func:`seeds_for_power`.
+  observed effect (about 50% power); kept for its callers, the claims use :func:`seeds_for_all_greater`.
 * Ranks: :func:`average_ranks`, Spearman's rho (:func:`spearman`) and its exact
   one-sided permutation p (:func:`spearman_p`), which the comparison with the
   paper's Table 1 orders the configurations by (:mod:`rararl_jax.paper_table`).
@@ -36,7 +38,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Any, Iterable, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -304,13 +306,19 @@ def all_power(n: int, effects_sds: Sequence[tuple[float, float]], alpha: float =
 
 
 def seeds_for_all(effects_sds: Sequence[tuple[float, float]], power: float = POWER,
-                  alpha: float = 1.0 - LEVEL, max_seeds: int = MAX_SEEDS_NEEDED) -> int | None:
+                  alpha: float = 1.0 - LEVEL, max_seeds: int = MAX_SEEDS_NEEDED, *,
+                  power_of: Callable[..., Any] | None = None) -> int | None:
     """The smallest n >= 2 whose :func:`all_power` reaches ``power``; None if no n up to ``max_seeds`` does
-    (or a test has effect 0, or a NaN effect or spread)."""
+    (or a test has effect 0, or a NaN effect or spread).
+
+    ``power_of``: the one test's power ``(n, effect, sd, alpha)``, default the two-sided :func:`t_power`
+    (:func:`seeds_for_all_greater` passes the one-sided :func:`t_power_greater`).
+    """
     if not effects_sds or any(e == 0.0 or not (math.isfinite(e) and math.isfinite(s)) for e, s in effects_sds):
         return None
+    power_of = power_of or t_power
     n = np.arange(2, max_seeds + 1)
-    miss = sum(1.0 - np.atleast_1d(t_power(n, e, s, alpha)) for e, s in effects_sds)
+    miss = sum(1.0 - np.atleast_1d(power_of(n, e, s, alpha)) for e, s in effects_sds)
     ok = np.flatnonzero(1.0 - miss >= power)
     return int(n[ok[0]]) if ok.size else None
 
@@ -368,14 +376,11 @@ def seeds_for_all_greater(effects_sds: Sequence[tuple[float, float]], power: flo
                           alpha: float = 1.0 - LEVEL, max_seeds: int = MAX_SEEDS_NEEDED) -> int | None:
     """The smallest n >= 2 at which every one of several one-sided t tests (each at ``alpha``) rejects
     with probability >= ``power``, by Bonferroni's bound ``1 - sum_i (1 - power_i)``
-    (:func:`t_power_greater`; one test: its own power).
+    (:func:`seeds_for_all` with :func:`t_power_greater`; one test: its own power).
 
     ``effects_sds``: ``(true mean, per-seed sd)`` per test. None if a mean is <= 0 or NaN, an sd is
     NaN, or no n up to ``max_seeds`` does.
     """
-    if not effects_sds or any(not (math.isfinite(e) and math.isfinite(s)) or e <= 0.0 for e, s in effects_sds):
+    if any(e <= 0.0 for e, _ in effects_sds):
         return None
-    n = np.arange(2, max_seeds + 1)
-    miss = sum(1.0 - np.atleast_1d(t_power_greater(n, e, s, alpha)) for e, s in effects_sds)
-    ok = np.flatnonzero(1.0 - miss >= power)
-    return int(n[ok[0]]) if ok.size else None
+    return seeds_for_all(effects_sds, power, alpha, max_seeds, power_of=t_power_greater)
