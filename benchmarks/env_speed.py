@@ -37,14 +37,14 @@ _STEPS = {("pixels", 1): 1000, ("pixels", 16): 400, ("pixels", 256): 60,
           ("state", 1): 4000, ("state", 16): 4000, ("state", 256): 1000}
 
 
-def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: int = 3,
-                         track: str = "michigan", view: str = "first_person", auto_reset: bool = True) -> float:
-    """Best-of-``repeats`` env steps/s of N vmapped envs in one jitted scan (``AutoReset`` unless told)."""
+def jax_env_rate(obs_type: str, num_envs: int, num_steps: int, repeats: int = 3,
+                 track: str = "michigan", view: str = "first_person", auto_reset: bool = True) -> dict:
+    """N vmapped envs (``AutoReset`` unless told) stepping with uniformly random actions in one jitted
+    scan of ``num_steps``: ``{"compile_s", "steps_per_s"}`` (best of ``repeats`` calls after a warm-up)."""
     env = make_env(track, obs_type=obs_type, view=view)
     env = AutoReset(env) if auto_reset else env
     reset = rararl_jax.jit(jax.vmap(env.reset))
 
-    @rararl_jax.jit
     def run(state, key):
         def body(state, k):
             a = jax.random.randint(k, (num_envs,), 0, env.action_size)
@@ -54,6 +54,9 @@ def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: 
         return state, rewards.sum()
 
     state = reset(jax.random.split(jax.random.key(0), num_envs))
+    t0 = time.perf_counter()
+    run = rararl_jax.jit(run).lower(state, jax.random.key(1)).compile()
+    compile_s = time.perf_counter() - t0
     state, r = run(state, jax.random.key(1))
     jax.block_until_ready(r)
     best = np.inf
@@ -62,7 +65,13 @@ def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: 
         state, r = run(state, jax.random.key(2 + i))
         jax.block_until_ready((state.obs, r))
         best = min(best, time.perf_counter() - t0)
-    return num_envs * num_steps / best
+    return {"compile_s": compile_s, "steps_per_s": num_envs * num_steps / best}
+
+
+def jax_steps_per_second(obs_type: str, num_envs: int, num_steps: int, repeats: int = 3,
+                         track: str = "michigan", view: str = "first_person", auto_reset: bool = True) -> float:
+    """Best-of-``repeats`` env steps/s of N vmapped envs in one jitted scan (:func:`jax_env_rate`)."""
+    return jax_env_rate(obs_type, num_envs, num_steps, repeats, track, view, auto_reset)["steps_per_s"]
 
 
 def carracing_steps_per_second(num_steps: int = 300, workers: int = 0) -> float:

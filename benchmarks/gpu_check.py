@@ -35,7 +35,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # train_speed beside this file
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # train_speed, env_speed beside this file
 
 import rararl_jax  # noqa: E402  (rararl_jax.jit: the project's XLA options, none off CPU)
 import jax  # noqa: E402
@@ -43,7 +43,6 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rararl_jax.agent import EnsembleQNetwork, Transition, bootstrap_mask, init_agent, make_optimizer, update  # noqa: E402
-from rararl_jax.env import AutoReset, make_env  # noqa: E402
 
 K, A, HEADS_PER_UPDATE = 10, 9, 5
 #: (envs and steps per call, update batch and updates per call, chunk steps and timed chunks) per mode.
@@ -85,30 +84,10 @@ def _best_time(fn, repeats: int) -> float:
 
 def pixel_env(num_envs: int, num_steps: int, repeats: int) -> dict:
     """Compile seconds and best-of-``repeats`` env steps/s of N pixel envs (AutoReset, random actions)."""
-    env = AutoReset(make_env("michigan", obs_type="pixels"))
+    import env_speed
 
-    def run(state, key):
-        def body(state, k):
-            state = jax.vmap(env.step)(state, jax.random.randint(k, (num_envs,), 0, env.action_size))
-            return state, state.reward
-        state, rewards = jax.lax.scan(body, state, jax.random.split(key, num_steps))
-        return state, rewards.sum()
-
-    state = rararl_jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), num_envs))
-    t0 = time.perf_counter()
-    run = rararl_jax.jit(run).lower(state, jax.random.key(1)).compile()
-    compile_s = time.perf_counter() - t0
-    box = {"state": state, "i": 1}
-
-    def call():
-        box["i"] += 1
-        box["state"], r = run(box["state"], jax.random.key(box["i"]))
-        jax.block_until_ready((box["state"].obs, r))
-
-    call()  # warm-up
-    seconds = _best_time(call, repeats)
-    return {"envs": num_envs, "steps_per_call": num_steps, "compile_s": compile_s,
-            "steps_per_s": num_envs * num_steps / seconds}
+    return {"envs": num_envs, "steps_per_call": num_steps,
+            **env_speed.jax_env_rate("pixels", num_envs, num_steps, repeats)}
 
 
 def pixel_updates(batch: int, scan: int, repeats: int) -> dict:
